@@ -1,0 +1,10 @@
+//! The CPU reference path: MODEL.md op by op, in f64 activations, one scene per task on all
+//! cores. It is the yardstick every faster path is checked against.
+
+mod backend;
+pub mod encoder;
+pub mod geometry;
+pub mod ops;
+pub mod refine;
+
+pub use backend::CpuBackend;

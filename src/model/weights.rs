@@ -1,0 +1,406 @@
+//! All parameters of the refinement model under their official names. One table (`visit`) maps
+//! every parameter to its name and shape; loading, saving and counting all walk that table, so a
+//! name can never be spelled two ways.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use super::config::{HIDDEN, ModelConfig};
+use super::layers::{GruCell, LayerNorm, Linear, Mlp};
+use crate::tensor_file::{FileError, TensorFile, TensorProblem, TensorWriter};
+
+/// The prefix an official Lightning checkpoint puts before every name.
+pub const CHECKPOINT_PREFIX: &str = "target_encoder.";
+
+/// One anchor-segment encoder block (`target_al_encoder.<s>`, the official `ALEncoderWithAo`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegmentBlock {
+    /// `lane_embed.module_list.{0,1,2}`: for the lane vector, the point-minus-anchor vector and
+    /// the origin-minus-anchor vector, each rotated into the anchor frame.
+    pub input_mlps: [Mlp; 3],
+    /// `is_intersection_embed` `[2, H]`.
+    pub intersection_embed: Vec<f32>,
+    /// `turn_direction_embed` `[3, H]`.
+    pub turn_direction_embed: Vec<f32>,
+    /// `traffic_control_embed` `[2, H]`.
+    pub traffic_control_embed: Vec<f32>,
+    /// `lane_embed.aggr_embed.{0,2,3}`: LayerNorm -> ReLU -> Linear -> LayerNorm.
+    pub aggr_norm_in: LayerNorm,
+    pub aggr_linear: Linear,
+    pub aggr_norm_out: LayerNorm,
+    pub norm1: LayerNorm,
+    pub lin_q: Linear,
+    pub lin_k: Linear,
+    pub lin_v: Linear,
+    pub lin_self: Linear,
+    pub lin_ih: Linear,
+    pub lin_hh: Linear,
+    pub out_proj: Linear,
+    pub norm2: LayerNorm,
+    /// `mlp.0` `[4H, H]` and `mlp.3` `[H, 4H]`.
+    pub ff_in: Linear,
+    pub ff_out: Linear,
+}
+
+impl SegmentBlock {
+    fn zeros() -> Self {
+        let h = HIDDEN;
+        Self {
+            input_mlps: [
+                Mlp::zeros(2, h, h),
+                Mlp::zeros(2, h, h),
+                Mlp::zeros(2, h, h),
+            ],
+            intersection_embed: vec![0.0; 2 * h],
+            turn_direction_embed: vec![0.0; 3 * h],
+            traffic_control_embed: vec![0.0; 2 * h],
+            aggr_norm_in: LayerNorm::zeros(h),
+            aggr_linear: Linear::zeros(h, h),
+            aggr_norm_out: LayerNorm::zeros(h),
+            norm1: LayerNorm::zeros(h),
+            lin_q: Linear::zeros(h, h),
+            lin_k: Linear::zeros(h, h),
+            lin_v: Linear::zeros(h, h),
+            lin_self: Linear::zeros(h, h),
+            lin_ih: Linear::zeros(h, h),
+            lin_hh: Linear::zeros(h, h),
+            out_proj: Linear::zeros(h, h),
+            norm2: LayerNorm::zeros(h),
+            ff_in: Linear::zeros(h, 4 * h),
+            ff_out: Linear::zeros(4 * h, h),
+        }
+    }
+}
+
+/// Every parameter of the model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Weights {
+    pub config: ModelConfig,
+    /// `fc_encoder.0`: compresses the backbone embedding, `[H, D]`.
+    pub fc_encoder: Linear,
+    /// `pos_embed` `[I+1, 1, H]`, row-major.
+    pub pos_embed: Vec<f32>,
+    /// `target_al_encoder.<s>` for s = 0..N.
+    pub blocks: Vec<SegmentBlock>,
+    /// `refine_decoder.0.loc`: offsets of one segment, `[T/N * 2]`.
+    pub offset_loc: Mlp,
+    /// `refine_decoder.0.scale`: Laplace scales of one segment before ELU + 1 + 1e-3.
+    pub offset_scale: Mlp,
+    /// `refine_pi_decoder.0.pi`: mode logit.
+    pub logit: Mlp,
+    /// `refine_score_decoder.0`: GRU over the sequence of mode embeddings.
+    pub score_gru: GruCell,
+    /// `refine_score_decoder.1.pi`: quality score before `(tanh + 1) / 2`.
+    pub score_head: Mlp,
+}
+
+type Visitor<'a> = dyn FnMut(&str, &[usize], &mut Vec<f32>) + 'a;
+
+fn visit_linear(v: &mut Visitor, name: &str, l: &mut Linear) {
+    v(
+        &format!("{name}.weight"),
+        &[l.outputs, l.inputs],
+        &mut l.weight,
+    );
+    v(&format!("{name}.bias"), &[l.outputs], &mut l.bias);
+}
+
+fn visit_norm(v: &mut Visitor, name: &str, n: &mut LayerNorm) {
+    let width = n.weight.len();
+    v(&format!("{name}.weight"), &[width], &mut n.weight);
+    v(&format!("{name}.bias"), &[width], &mut n.bias);
+}
+
+fn visit_mlp(v: &mut Visitor, name: &str, m: &mut Mlp) {
+    visit_linear(v, &format!("{name}.0"), &mut m.first);
+    visit_norm(v, &format!("{name}.1"), &mut m.norm);
+    visit_linear(v, &format!("{name}.3"), &mut m.second);
+}
+
+impl Weights {
+    /// A model of the given configuration with every parameter zero.
+    pub fn zeros(config: ModelConfig) -> Self {
+        let h = HIDDEN;
+        let seg_out = 2 * config.steps_per_segment();
+        Self {
+            fc_encoder: Linear::zeros(config.embed_dim, h),
+            pos_embed: vec![0.0; (config.iterations + 1) * h],
+            blocks: (0..config.segments)
+                .map(|_| SegmentBlock::zeros())
+                .collect(),
+            offset_loc: Mlp::zeros(h, h, seg_out),
+            offset_scale: Mlp::zeros(h, h, seg_out),
+            logit: Mlp::zeros(h, h, 1),
+            score_gru: GruCell::zeros(h, h),
+            score_head: Mlp::zeros(h, h, 1),
+            config,
+        }
+    }
+
+    /// Walks every parameter with its official (bare) name and shape.
+    pub fn visit(&mut self, v: &mut Visitor) {
+        visit_linear(v, "fc_encoder.0", &mut self.fc_encoder);
+        let rows = self.config.iterations + 1;
+        v("pos_embed", &[rows, 1, HIDDEN], &mut self.pos_embed);
+        for (s, b) in self.blocks.iter_mut().enumerate() {
+            let p = format!("target_al_encoder.{s}");
+            v(
+                &format!("{p}.is_intersection_embed"),
+                &[2, HIDDEN],
+                &mut b.intersection_embed,
+            );
+            v(
+                &format!("{p}.turn_direction_embed"),
+                &[3, HIDDEN],
+                &mut b.turn_direction_embed,
+            );
+            v(
+                &format!("{p}.traffic_control_embed"),
+                &[2, HIDDEN],
+                &mut b.traffic_control_embed,
+            );
+            for (c, m) in b.input_mlps.iter_mut().enumerate() {
+                visit_mlp(v, &format!("{p}.lane_embed.module_list.{c}"), m);
+            }
+            visit_norm(
+                v,
+                &format!("{p}.lane_embed.aggr_embed.0"),
+                &mut b.aggr_norm_in,
+            );
+            visit_linear(
+                v,
+                &format!("{p}.lane_embed.aggr_embed.2"),
+                &mut b.aggr_linear,
+            );
+            visit_norm(
+                v,
+                &format!("{p}.lane_embed.aggr_embed.3"),
+                &mut b.aggr_norm_out,
+            );
+            visit_norm(v, &format!("{p}.norm1"), &mut b.norm1);
+            visit_linear(v, &format!("{p}.lin_q"), &mut b.lin_q);
+            visit_linear(v, &format!("{p}.lin_k"), &mut b.lin_k);
+            visit_linear(v, &format!("{p}.lin_v"), &mut b.lin_v);
+            visit_linear(v, &format!("{p}.lin_self"), &mut b.lin_self);
+            visit_linear(v, &format!("{p}.lin_ih"), &mut b.lin_ih);
+            visit_linear(v, &format!("{p}.lin_hh"), &mut b.lin_hh);
+            visit_linear(v, &format!("{p}.out_proj"), &mut b.out_proj);
+            visit_norm(v, &format!("{p}.norm2"), &mut b.norm2);
+            visit_linear(v, &format!("{p}.mlp.0"), &mut b.ff_in);
+            visit_linear(v, &format!("{p}.mlp.3"), &mut b.ff_out);
+        }
+        visit_mlp(v, "refine_decoder.0.loc", &mut self.offset_loc);
+        visit_mlp(v, "refine_decoder.0.scale", &mut self.offset_scale);
+        visit_mlp(v, "refine_pi_decoder.0.pi", &mut self.logit);
+        let gru = &mut self.score_gru;
+        let rows = 3 * HIDDEN;
+        v(
+            "refine_score_decoder.0.weight_ih_l0",
+            &[rows, gru.input.inputs],
+            &mut gru.input.weight,
+        );
+        v(
+            "refine_score_decoder.0.weight_hh_l0",
+            &[rows, HIDDEN],
+            &mut gru.hidden.weight,
+        );
+        v(
+            "refine_score_decoder.0.bias_ih_l0",
+            &[rows],
+            &mut gru.input.bias,
+        );
+        v(
+            "refine_score_decoder.0.bias_hh_l0",
+            &[rows],
+            &mut gru.hidden.bias,
+        );
+        visit_mlp(v, "refine_score_decoder.1.pi", &mut self.score_head);
+    }
+
+    /// Number of scalar parameters.
+    pub fn parameter_count(&self) -> usize {
+        let mut copy = self.clone();
+        let mut count = 0;
+        copy.visit(&mut |_, shape, _| count += shape.iter().product::<usize>());
+        count
+    }
+
+    /// Reads a weight file (bare official names, or prefixed `target_encoder.`).
+    pub fn load(path: &Path) -> Result<Self, FileError> {
+        Self::from_file(&TensorFile::open(path)?)
+    }
+
+    /// Builds the model from a parsed file, checking every name and shape.
+    pub fn from_file(file: &TensorFile) -> Result<Self, FileError> {
+        let names: BTreeMap<&str, &str> = file
+            .names()
+            .map(|n| (n.strip_prefix(CHECKPOINT_PREFIX).unwrap_or(n), n))
+            .collect();
+        let config = infer_config(file, &names)?;
+        let mut weights = Self::zeros(config);
+        let mut used = BTreeSet::new();
+        let mut first_error: Option<FileError> = None;
+        weights.visit(&mut |name, shape, data| {
+            if first_error.is_some() {
+                return;
+            }
+            match read_param(file, &names, name, shape) {
+                Ok(values) => {
+                    *data = values;
+                    used.insert(name.to_string());
+                }
+                Err(e) => first_error = Some(e),
+            }
+        });
+        if let Some(e) = first_error {
+            return Err(e);
+        }
+        if let Some((_, stored)) = names.iter().find(|(bare, _)| !used.contains(**bare)) {
+            let shape = file.shape(stored).unwrap_or_default();
+            let problem =
+                format!("unexpected tensor of shape {shape:?}: not a parameter of this model");
+            return Err(TensorProblem::new(*stored, problem).in_file(file.label()));
+        }
+        Ok(weights)
+    }
+
+    /// All parameters and the hyper-parameters as metadata, ready to write.
+    pub fn to_writer(&self) -> TensorWriter {
+        let mut writer = TensorWriter::new();
+        let mut copy = self.clone();
+        copy.visit(&mut |name, shape, data| {
+            writer.f32(name, shape, data);
+        });
+        let c = &self.config;
+        writer
+            .metadata("r_lo", c.r_lo.to_string())
+            .metadata("r_hi", c.r_hi.to_string())
+            .metadata("radius_decay", c.radius_decay.to_string())
+            .metadata("num_heads", c.num_heads.to_string());
+        writer
+    }
+}
+
+fn read_param(
+    file: &TensorFile,
+    names: &BTreeMap<&str, &str>,
+    name: &str,
+    shape: &[usize],
+) -> Result<Vec<f32>, FileError> {
+    let Some(stored) = names.get(name) else {
+        let problem = format!("missing; the model needs a tensor of shape {shape:?}");
+        return Err(TensorProblem::new(name, problem).in_file(file.label()));
+    };
+    let tensor = file.f32(stored)?;
+    if tensor.shape != shape {
+        let problem = format!("shape {:?}, but the model needs {:?}", tensor.shape, shape);
+        return Err(TensorProblem::new(*stored, problem).in_file(file.label()));
+    }
+    if let Some(bad) = tensor.data.iter().position(|v| !v.is_finite()) {
+        let problem = format!("element {bad} is {}", tensor.data[bad]);
+        return Err(TensorProblem::new(*stored, problem).in_file(file.label()));
+    }
+    Ok(tensor.data)
+}
+
+/// D, N, T and I from the shapes (MODEL.md) and the hyper-parameters from the metadata.
+fn infer_config(file: &TensorFile, names: &BTreeMap<&str, &str>) -> Result<ModelConfig, FileError> {
+    let label = file.label();
+    let shape_of = |bare: &str, dims: usize, what: &str| -> Result<Vec<usize>, FileError> {
+        let stored = names.get(bare).copied().unwrap_or(bare);
+        let Some(shape) = file.shape(stored) else {
+            let problem = format!("missing; it gives the model's {what}");
+            return Err(TensorProblem::new(bare, problem).in_file(label));
+        };
+        if shape.len() != dims {
+            let problem = format!(
+                "shape {shape:?} has {} dimensions, expected {dims}",
+                shape.len()
+            );
+            return Err(TensorProblem::new(stored, problem).in_file(label));
+        }
+        Ok(shape.to_vec())
+    };
+    let bad = |tensor: &str, problem: String| TensorProblem::new(tensor, problem).in_file(label);
+
+    let fc = shape_of("fc_encoder.0.weight", 2, "embedding size D")?;
+    if fc[0] != HIDDEN || fc[1] == 0 {
+        return Err(bad(
+            "fc_encoder.0.weight",
+            format!("shape {fc:?}, expected [{HIDDEN}, D] with D > 0"),
+        ));
+    }
+    let segments = names
+        .keys()
+        .filter_map(|n| {
+            n.strip_prefix("target_al_encoder.")?
+                .split('.')
+                .next()?
+                .parse::<usize>()
+                .ok()
+        })
+        .max()
+        .map_or(0, |s| s + 1);
+    if segments == 0 {
+        let problem =
+            "missing; no `target_al_encoder.<s>` block found, so the segment count N is unknown";
+        return Err(bad("target_al_encoder.0.lin_q.weight", problem.to_string()));
+    }
+    let loc = shape_of("refine_decoder.0.loc.3.weight", 2, "steps per segment T/N")?;
+    if loc[0] < 4 || loc[0] % 2 != 0 {
+        let problem = format!("shape {loc:?}: rows must be 2 * T/N with T/N >= 2");
+        return Err(bad("refine_decoder.0.loc.3.weight", problem));
+    }
+    let pos = shape_of("pos_embed", 3, "iteration count I")?;
+    if pos[0] < 2 {
+        return Err(bad(
+            "pos_embed",
+            format!("shape {pos:?}: needs I + 1 >= 2 rows"),
+        ));
+    }
+
+    let meta = |key: &str, default: f32| -> Result<f32, FileError> {
+        match file.metadata().get(key) {
+            None => Ok(default),
+            Some(text) => text
+                .trim()
+                .parse::<f32>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| FileError::Metadata {
+                    path: label.to_string(),
+                    key: key.to_string(),
+                    problem: format!("`{text}` is not a finite number"),
+                }),
+        }
+    };
+    let num_heads = meta("num_heads", 8.0)?;
+    if num_heads < 1.0 || num_heads.fract() != 0.0 || HIDDEN % (num_heads as usize) != 0 {
+        return Err(FileError::Metadata {
+            path: label.to_string(),
+            key: "num_heads".to_string(),
+            problem: format!("{num_heads} does not divide the hidden width {HIDDEN}"),
+        });
+    }
+    let config = ModelConfig {
+        embed_dim: fc[1],
+        segments,
+        future_steps: segments * loc[0] / 2,
+        iterations: pos[0] - 1,
+        num_heads: num_heads as usize,
+        r_lo: meta("r_lo", 2.0)?,
+        r_hi: meta("r_hi", 10.0)?,
+        radius_decay: meta("radius_decay", 0.8)?,
+    };
+    if !(config.r_lo > 0.0 && config.r_lo <= config.r_hi) {
+        return Err(FileError::Metadata {
+            path: label.to_string(),
+            key: "r_lo".to_string(),
+            problem: format!(
+                "radii must satisfy 0 < r_lo <= r_hi, got {} and {}",
+                config.r_lo, config.r_hi
+            ),
+        });
+    }
+    Ok(config)
+}

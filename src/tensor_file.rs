@@ -1,0 +1,313 @@
+//! Safetensors files: typed access to named tensors, errors that name the file and the tensor,
+//! and atomic writes (a temporary file renamed into place, so a failed run leaves nothing behind).
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs;
+use std::io::Write;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+
+/// Everything that can go wrong reading or writing a tensor file.
+#[derive(Debug, thiserror::Error)]
+pub enum FileError {
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: not a valid safetensors file ({reason})")]
+    Format { path: String, reason: String },
+    #[error("{path}: tensor `{tensor}`: {problem}")]
+    Tensor {
+        path: String,
+        tensor: String,
+        problem: String,
+    },
+    #[error("{path}: metadata `{key}`: {problem}")]
+    Metadata {
+        path: String,
+        key: String,
+        problem: String,
+    },
+    #[error("{path}: cannot write: {reason}")]
+    Write { path: String, reason: String },
+}
+
+/// A problem with one named tensor, before it is attached to a file name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TensorProblem {
+    pub tensor: String,
+    pub problem: String,
+}
+
+impl TensorProblem {
+    pub fn new(tensor: impl Into<String>, problem: impl Into<String>) -> Self {
+        Self {
+            tensor: tensor.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// Attaches the file the tensor came from.
+    pub fn in_file(self, path: &str) -> FileError {
+        FileError::Tensor {
+            path: path.to_string(),
+            tensor: self.tensor,
+            problem: self.problem,
+        }
+    }
+}
+
+impl std::fmt::Display for TensorProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "tensor `{}`: {}", self.tensor, self.problem)
+    }
+}
+
+/// A tensor copied out of a file: its shape and its elements in row-major order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensor<T> {
+    pub shape: Vec<usize>,
+    pub data: Vec<T>,
+}
+
+struct Entry {
+    dtype: Dtype,
+    shape: Vec<usize>,
+    bytes: Range<usize>,
+}
+
+/// A parsed safetensors file held in memory.
+pub struct TensorFile {
+    label: String,
+    bytes: Vec<u8>,
+    entries: BTreeMap<String, Entry>,
+    metadata: HashMap<String, String>,
+}
+
+impl TensorFile {
+    /// Reads and parses `path`.
+    pub fn open(path: &Path) -> Result<Self, FileError> {
+        let label = path.display().to_string();
+        let bytes = fs::read(path).map_err(|source| FileError::Read {
+            path: label.clone(),
+            source,
+        })?;
+        Self::from_bytes(bytes, label)
+    }
+
+    /// Parses an in-memory file; `label` names it in errors.
+    pub fn from_bytes(bytes: Vec<u8>, label: String) -> Result<Self, FileError> {
+        let format = |reason: String| FileError::Format {
+            path: label.clone(),
+            reason,
+        };
+        let parsed = SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
+        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| format(e.to_string()))?;
+        let base = bytes.as_ptr() as usize;
+        let entries = parsed
+            .iter()
+            .map(|(name, view)| {
+                let start = view.data().as_ptr() as usize - base;
+                let entry = Entry {
+                    dtype: view.dtype(),
+                    shape: view.shape().to_vec(),
+                    bytes: start..start + view.data().len(),
+                };
+                (name.to_string(), entry)
+            })
+            .collect();
+        let metadata = header.metadata().clone().unwrap_or_default();
+        Ok(Self {
+            label,
+            bytes,
+            entries,
+            metadata,
+        })
+    }
+
+    /// The file name used in error messages.
+    pub fn label(&self) -> &str {
+        &self.label
+    }
+
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.entries.keys().map(String::as_str)
+    }
+
+    pub fn contains(&self, name: &str) -> bool {
+        self.entries.contains_key(name)
+    }
+
+    pub fn shape(&self, name: &str) -> Option<&[usize]> {
+        self.entries.get(name).map(|e| e.shape.as_slice())
+    }
+
+    pub fn metadata(&self) -> &HashMap<String, String> {
+        &self.metadata
+    }
+
+    fn entry(&self, name: &str, accepted: &[Dtype]) -> Result<&Entry, FileError> {
+        let entry = self
+            .entries
+            .get(name)
+            .ok_or_else(|| TensorProblem::new(name, "missing").in_file(&self.label))?;
+        if !accepted.contains(&entry.dtype) {
+            let wanted: Vec<String> = accepted.iter().map(|d| format!("{d:?}")).collect();
+            let problem = format!("dtype {:?}, expected {}", entry.dtype, wanted.join(" or "));
+            return Err(TensorProblem::new(name, problem).in_file(&self.label));
+        }
+        Ok(entry)
+    }
+
+    fn elements<const W: usize, T>(
+        &self,
+        entry: &Entry,
+        decode: impl Fn([u8; W]) -> T,
+    ) -> Tensor<T> {
+        let data = self.bytes[entry.bytes.clone()]
+            .chunks_exact(W)
+            .map(|c| decode(c.try_into().unwrap_or([0; W])))
+            .collect();
+        Tensor {
+            shape: entry.shape.clone(),
+            data,
+        }
+    }
+
+    /// A float32 tensor.
+    pub fn f32(&self, name: &str) -> Result<Tensor<f32>, FileError> {
+        let entry = self.entry(name, &[Dtype::F32])?;
+        Ok(self.elements(entry, f32::from_le_bytes))
+    }
+
+    /// A uint8 (or bool) tensor.
+    pub fn u8(&self, name: &str) -> Result<Tensor<u8>, FileError> {
+        let entry = self.entry(name, &[Dtype::U8, Dtype::BOOL])?;
+        Ok(self.elements(entry, |[b]: [u8; 1]| b))
+    }
+
+    /// An integer tensor stored as int64 or int32, widened to i64.
+    pub fn int(&self, name: &str) -> Result<Tensor<i64>, FileError> {
+        let entry = self.entry(name, &[Dtype::I64, Dtype::I32])?;
+        Ok(match entry.dtype {
+            Dtype::I64 => self.elements(entry, i64::from_le_bytes),
+            _ => self.elements(entry, |b: [u8; 4]| i64::from(i32::from_le_bytes(b))),
+        })
+    }
+}
+
+/// Collects tensors and writes them as one safetensors file, atomically.
+#[derive(Default)]
+pub struct TensorWriter {
+    tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)>,
+    metadata: HashMap<String, String>,
+}
+
+impl TensorWriter {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn f32(&mut self, name: &str, shape: &[usize], data: &[f32]) -> &mut Self {
+        self.push(
+            name,
+            Dtype::F32,
+            shape,
+            data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        )
+    }
+
+    pub fn i32(&mut self, name: &str, shape: &[usize], data: &[i32]) -> &mut Self {
+        self.push(
+            name,
+            Dtype::I32,
+            shape,
+            data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        )
+    }
+
+    pub fn i64(&mut self, name: &str, shape: &[usize], data: &[i64]) -> &mut Self {
+        self.push(
+            name,
+            Dtype::I64,
+            shape,
+            data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        )
+    }
+
+    pub fn u8(&mut self, name: &str, shape: &[usize], data: &[u8]) -> &mut Self {
+        self.push(name, Dtype::U8, shape, data.to_vec())
+    }
+
+    pub fn metadata(&mut self, key: &str, value: impl Into<String>) -> &mut Self {
+        self.metadata.insert(key.to_string(), value.into());
+        self
+    }
+
+    fn push(&mut self, name: &str, dtype: Dtype, shape: &[usize], bytes: Vec<u8>) -> &mut Self {
+        debug_assert_eq!(
+            shape.iter().product::<usize>() * dtype.bitsize() / 8,
+            bytes.len(),
+            "{name}"
+        );
+        self.tensors
+            .push((name.to_string(), dtype, shape.to_vec(), bytes));
+        self
+    }
+
+    /// The serialized file.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
+        let views = self
+            .tensors
+            .iter()
+            .map(|(name, dtype, shape, bytes)| {
+                TensorView::new(*dtype, shape.clone(), bytes).map(|v| (name.as_str(), v))
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| e.to_string())?;
+        let metadata = (!self.metadata.is_empty()).then(|| self.metadata.clone());
+        safetensors::serialize(views, metadata).map_err(|e| e.to_string())
+    }
+
+    /// Writes the file to a temporary name beside `path`, then renames it into place.
+    pub fn write_atomic(&self, path: &Path) -> Result<(), FileError> {
+        let label = path.display().to_string();
+        let bytes = self.to_bytes().map_err(|reason| FileError::Write {
+            path: label.clone(),
+            reason,
+        })?;
+        write_atomic(path, &bytes)
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder; on any failure the
+/// temporary file is removed and `path` is left as it was.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FileError> {
+    let label = path.display().to_string();
+    let fail = |e: std::io::Error| FileError::Write {
+        path: label.clone(),
+        reason: e.to_string(),
+    };
+    let name = path.file_name().ok_or_else(|| FileError::Write {
+        path: label.clone(),
+        reason: "not a file name".to_string(),
+    })?;
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(".tmp{}", std::process::id()));
+    let tmp: PathBuf = path.with_file_name(tmp_name);
+    let result = (|| {
+        let mut file = fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = fs::remove_file(&tmp);
+        return Err(fail(e));
+    }
+    Ok(())
+}
