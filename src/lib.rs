@@ -6,6 +6,7 @@
 //! refinement over any backend), [`metrics`] (accuracy).
 
 pub mod cpu;
+pub mod engine;
 pub mod error;
 pub mod metrics;
 pub mod model;

@@ -1,1 +1,181 @@
-//! Accuracy metrics.
+//! Motion-forecasting accuracy: minADE, minFDE, miss rate and brier-minFDE over K modes, with
+//! the best mode chosen by endpoint error as the Argoverse 2 API chooses it.
+//!
+//! Per scene, only the steps `gt_valid` marks are used (all steps when it is absent); the endpoint
+//! is the last valid step; a scene with no valid step is not counted. Mode probabilities are
+//! `softmax(pi)` of the logits given, else the batch's `prob`, else uniform.
+
+use crate::error::{Error, Result};
+use crate::scene::SceneBatch;
+
+/// A trajectory misses when its endpoint error exceeds this (metres).
+pub const MISS_THRESHOLD: f32 = 2.0;
+
+/// Averages over the evaluated scenes.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Metrics {
+    /// Scenes with at least one valid ground-truth step.
+    pub scenes: usize,
+    pub min_ade: f64,
+    pub min_fde: f64,
+    pub miss_rate: f64,
+    pub brier_min_fde: f64,
+}
+
+/// One scene's errors for its best mode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SceneErrors {
+    pub best_mode: usize,
+    pub ade: f32,
+    pub fde: f32,
+    /// Probability of the best mode.
+    pub probability: f32,
+}
+
+/// Best-mode errors of scene `s` for trajectories `traj` `[K, T, 2]`; None without valid steps.
+pub fn scene_errors(
+    batch: &SceneBatch,
+    s: usize,
+    traj: &[f32],
+    probabilities: &[f32],
+) -> Option<SceneErrors> {
+    let (k, t) = (batch.modes, batch.steps);
+    let gt = &batch.gt.as_ref()?[s * t * 2..(s + 1) * t * 2];
+    let valid = |step: usize| batch.gt_valid.as_ref().is_none_or(|v| v[s * t + step] == 1);
+    let steps: Vec<usize> = (0..t).filter(|&i| valid(i)).collect();
+    let last = *steps.last()?;
+    let error = |mode: usize, step: usize| {
+        let p = &traj[(mode * t + step) * 2..][..2];
+        let (dx, dy) = (p[0] - gt[step * 2], p[1] - gt[step * 2 + 1]);
+        (dx * dx + dy * dy).sqrt()
+    };
+    let best_mode = (0..k).min_by(|&a, &b| error(a, last).total_cmp(&error(b, last)))?;
+    let ade = steps.iter().map(|&i| error(best_mode, i)).sum::<f32>() / steps.len() as f32;
+    Some(SceneErrors {
+        best_mode,
+        ade,
+        fde: error(best_mode, last),
+        probability: probabilities[best_mode],
+    })
+}
+
+/// `softmax` of logits (a row of K).
+pub fn softmax(logits: &[f32]) -> Vec<f32> {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let exp: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
+    let total: f32 = exp.iter().sum();
+    exp.iter().map(|e| e / total).collect()
+}
+
+/// Mode probabilities `[S, K]` for trajectories with logits `pi`, or for the batch's own proposals.
+pub fn probabilities(batch: &SceneBatch, pi: Option<&[f32]>) -> Vec<f32> {
+    let k = batch.modes;
+    match (pi, &batch.prob) {
+        (Some(pi), _) => pi.chunks_exact(k).flat_map(softmax).collect(),
+        (None, Some(prob)) => prob
+            .chunks_exact(k)
+            .flat_map(|p| {
+                let total: f32 = p.iter().sum();
+                p.iter().map(move |v| {
+                    if total > 0.0 {
+                        v / total
+                    } else {
+                        1.0 / k as f32
+                    }
+                })
+            })
+            .collect(),
+        (None, None) => vec![1.0 / k as f32; batch.scenes() * k],
+    }
+}
+
+/// Metrics of `traj` `[S, K, T, 2]` against the batch's ground truth; `pi` `[S, K]` gives the
+/// mode logits (None: the backbone's own probabilities).
+pub fn evaluate(batch: &SceneBatch, traj: &[f32], pi: Option<&[f32]>) -> Result<Metrics> {
+    if batch.gt.is_none() {
+        return Err(Error::Input(
+            "the scene batch has no ground truth (`gt`), so there is nothing to score".into(),
+        ));
+    }
+    let per = batch.modes * batch.steps * 2;
+    if traj.len() != batch.scenes() * per
+        || pi.is_some_and(|p| p.len() != batch.scenes() * batch.modes)
+    {
+        return Err(Error::Input(
+            "predictions and scene batch disagree in S, K or T".into(),
+        ));
+    }
+    let prob = probabilities(batch, pi);
+    let mut m = Metrics::default();
+    for s in 0..batch.scenes() {
+        let Some(e) = scene_errors(
+            batch,
+            s,
+            &traj[s * per..(s + 1) * per],
+            &prob[s * batch.modes..],
+        ) else {
+            continue;
+        };
+        m.scenes += 1;
+        m.min_ade += f64::from(e.ade);
+        m.min_fde += f64::from(e.fde);
+        m.miss_rate += f64::from(u8::from(e.fde > MISS_THRESHOLD));
+        m.brier_min_fde += f64::from(e.fde) + f64::from((1.0 - e.probability).powi(2));
+    }
+    if m.scenes > 0 {
+        let n = m.scenes as f64;
+        m.min_ade /= n;
+        m.min_fde /= n;
+        m.miss_rate /= n;
+        m.brier_min_fde /= n;
+    }
+    Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch() -> SceneBatch {
+        let mut b = SceneBatch::empty(2, 2, 1);
+        b.agent_heading = vec![0.0];
+        b.agent_origin = vec![[0.0, 0.0]];
+        b.embed = vec![0.0; 2];
+        b.lane_offsets = vec![0, 0];
+        b.traj = vec![1.0, 0.0, 2.0, 0.0, /* mode 1 */ 1.0, 1.0, 2.0, 3.0];
+        b.gt = Some(vec![1.0, 0.0, 2.0, 1.0]);
+        b
+    }
+
+    #[test]
+    fn best_mode_by_endpoint_then_ade_of_that_mode() {
+        let b = batch();
+        let m = evaluate(&b, &b.traj, None).unwrap();
+        // mode 0 endpoint error 1, mode 1 endpoint error 2 -> mode 0; ADE (0 + 1) / 2.
+        assert_eq!(m.scenes, 1);
+        assert!((m.min_fde - 1.0).abs() < 1e-9 && (m.min_ade - 0.5).abs() < 1e-9);
+        assert_eq!(m.miss_rate, 0.0);
+        assert!((m.brier_min_fde - 1.25).abs() < 1e-6, "uniform p = 0.5");
+    }
+
+    #[test]
+    fn validity_mask_moves_the_endpoint() {
+        let mut b = batch();
+        b.gt_valid = Some(vec![1, 0]);
+        let m = evaluate(&b, &b.traj, Some(&[10.0, 0.0])).unwrap();
+        assert!(
+            m.min_fde.abs() < 1e-9,
+            "endpoint is step 0, where mode 0 is exact"
+        );
+        assert!(m.brier_min_fde < 1e-6, "p_best ~ 1");
+        b.gt_valid = Some(vec![0, 0]);
+        assert_eq!(evaluate(&b, &b.traj, None).unwrap().scenes, 0);
+    }
+
+    #[test]
+    fn no_ground_truth_is_an_error() {
+        let mut b = batch();
+        b.gt = None;
+        assert!(evaluate(&b, &b.traj, None).is_err());
+    }
+}

@@ -1,0 +1,70 @@
+//! `smartrefine eval`: minADE, minFDE, MR and brier-minFDE of predictions or proposals.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use smartrefine::metrics::evaluate;
+use smartrefine::scene::{RefineOutput, read_batch};
+use smartrefine::{Error, Result};
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Scene batch with ground truth (`gt`, optionally `gt_valid`).
+    #[arg(long)]
+    scenes: PathBuf,
+    /// Output of `smartrefine refine`; without it, the batch's own proposals are scored.
+    #[arg(long)]
+    pred: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    let batch = read_batch(&args.scenes)?;
+    if batch.gt.is_none() {
+        return Err(Error::Input(format!(
+            "{}: has no `gt` tensor, so there is nothing to score against",
+            args.scenes.display()
+        )));
+    }
+    let metrics = match &args.pred {
+        None => evaluate(&batch, &batch.traj, None)?,
+        Some(path) => {
+            let pred = RefineOutput::read(path)?;
+            if pred.scenes() != batch.scenes()
+                || pred.modes != batch.modes
+                || pred.steps != batch.steps
+            {
+                return Err(Error::Input(format!(
+                    "{}: holds S = {}, K = {}, T = {}, but the scene batch has S = {}, K = {}, T = {}",
+                    path.display(),
+                    pred.scenes(),
+                    pred.modes,
+                    pred.steps,
+                    batch.scenes(),
+                    batch.modes,
+                    batch.steps
+                )));
+            }
+            evaluate(&batch, &pred.traj, Some(&pred.pi))?
+        }
+    };
+    if args.json {
+        println!(
+            "{{\"scenes\": {}, \"minADE\": {:.6}, \"minFDE\": {:.6}, \"MR\": {:.6}, \"brier_minFDE\": {:.6}}}",
+            metrics.scenes,
+            metrics.min_ade,
+            metrics.min_fde,
+            metrics.miss_rate,
+            metrics.brier_min_fde
+        );
+    } else {
+        println!("scenes        {}", metrics.scenes);
+        println!("minADE        {:.4} m", metrics.min_ade);
+        println!("minFDE        {:.4} m", metrics.min_fde);
+        println!("MR (>2 m)     {:.4}", metrics.miss_rate);
+        println!("brier-minFDE  {:.4}", metrics.brier_min_fde);
+    }
+    Ok(())
+}

@@ -1,0 +1,39 @@
+//! `smartrefine info`: what a weight file holds.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use smartrefine::Result;
+use smartrefine::model::Weights;
+
+#[derive(Args)]
+pub struct InfoArgs {
+    /// Weight file to describe.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+}
+
+pub fn run(args: InfoArgs) -> Result<()> {
+    if let Some(path) = &args.weights {
+        let w = Weights::load(path)?;
+        let c = &w.config;
+        println!("weights          {}", path.display());
+        println!("embedding D      {}", c.embed_dim);
+        println!("future steps T   {}", c.future_steps);
+        println!(
+            "segments N       {} (anchors at steps {:?})",
+            c.segments,
+            (0..c.segments)
+                .map(|s| c.segment_end(s))
+                .collect::<Vec<_>>()
+        );
+        println!("iterations I     {}", c.iterations);
+        println!("heads            {}", c.num_heads);
+        println!(
+            "radius           r_lo {} m, r_hi {} m, decay {}",
+            c.r_lo, c.r_hi, c.radius_decay
+        );
+        println!("parameters       {}", w.parameter_count());
+    }
+    Ok(())
+}

@@ -1,0 +1,80 @@
+//! Subcommands of the `smartrefine` binary; each lives in its own file.
+
+mod eval;
+mod info;
+mod refine;
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+use smartrefine::Result;
+use smartrefine::engine::Device;
+use smartrefine::schedule::{Policy, ScoreReduce};
+
+#[derive(Parser)]
+#[command(
+    name = "smartrefine",
+    version,
+    about = "SmartRefine trajectory refinement, exact and adaptive"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print a weight file's configuration and parameter count.
+    Info(info::InfoArgs),
+    /// Refine the proposals of a scene batch.
+    Refine(refine::RefineArgs),
+    /// Score predictions (or the batch's own proposals) against the ground truth.
+    Eval(eval::EvalArgs),
+}
+
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Info(a) => info::run(a),
+        Command::Refine(a) => refine::run(a),
+        Command::Eval(a) => eval::run(a),
+    }
+}
+
+/// The adaptive-refinement options every command that refines shares.
+#[derive(Args, Clone)]
+pub struct PolicyArgs {
+    /// Skip a scene whose initial quality score is above this.
+    #[arg(long, default_value_t = 0.5)]
+    pub threshold: f32,
+    /// Iterations at most (default: the iterations the weights were trained with).
+    #[arg(long)]
+    pub max_iterations: Option<usize>,
+    /// Run every iteration on every scene, as the official code does.
+    #[arg(long)]
+    pub fixed: bool,
+    /// How a scene's per-mode scores become one: mean, max or min.
+    #[arg(long, default_value_t = ScoreReduce::Mean)]
+    pub score_reduce: ScoreReduce,
+}
+
+impl PolicyArgs {
+    pub fn policy(&self, trained_iterations: usize) -> Policy {
+        Policy {
+            threshold: self.threshold,
+            max_iterations: self.max_iterations.unwrap_or(trained_iterations),
+            fixed: self.fixed,
+            reduce: self.score_reduce,
+        }
+    }
+}
+
+/// Weights and device, shared by every command that builds an engine.
+#[derive(Args, Clone)]
+pub struct EngineArgs {
+    /// Weight file (safetensors, official parameter names).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Compute path: cpu, gpu or auto.
+    #[arg(long, default_value_t = Device::Auto)]
+    pub device: Device,
+}

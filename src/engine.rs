@@ -1,0 +1,91 @@
+//! The engine a program embeds: weights, a compute backend chosen by device, and `refine`.
+
+use std::fmt;
+use std::str::FromStr;
+use std::sync::Arc;
+
+use crate::cpu::CpuBackend;
+use crate::error::{Error, Result};
+use crate::model::{ModelConfig, Weights};
+use crate::scene::{RefineOutput, SceneBatch};
+use crate::schedule::{Backend, Policy, refine};
+
+/// Which compute path to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Device {
+    Cpu,
+    Gpu,
+    /// A hardware GPU when there is one, else the fastest path on this machine.
+    #[default]
+    Auto,
+}
+
+impl FromStr for Device {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "cpu" => Ok(Self::Cpu),
+            "gpu" => Ok(Self::Gpu),
+            "auto" => Ok(Self::Auto),
+            _ => Err(format!("unknown device `{s}` (expected cpu, gpu or auto)")),
+        }
+    }
+}
+
+impl fmt::Display for Device {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Cpu => "cpu",
+            Self::Gpu => "gpu",
+            Self::Auto => "auto",
+        })
+    }
+}
+
+/// Weights bound to a backend.
+pub struct Engine {
+    weights: Arc<Weights>,
+    backend: Box<dyn Backend>,
+}
+
+impl Engine {
+    /// An engine on the requested device.
+    pub fn new(weights: Weights, device: Device) -> Result<Self> {
+        let weights = Arc::new(weights);
+        let backend: Box<dyn Backend> = match device {
+            Device::Cpu | Device::Auto => Box::new(CpuBackend::new(weights.clone())),
+            Device::Gpu => {
+                return Err(Error::Device(
+                    "the GPU path is not built yet; use --device cpu".into(),
+                ));
+            }
+        };
+        Ok(Self { weights, backend })
+    }
+
+    /// An engine on a backend the caller built.
+    pub fn with_backend(weights: Arc<Weights>, backend: Box<dyn Backend>) -> Self {
+        Self { weights, backend }
+    }
+
+    pub fn config(&self) -> &ModelConfig {
+        &self.weights.config
+    }
+
+    pub fn weights(&self) -> &Arc<Weights> {
+        &self.weights
+    }
+
+    /// The device and adapter that computes.
+    pub fn describe(&self) -> String {
+        self.backend.describe()
+    }
+
+    /// Refines `batch` under `policy`.
+    pub fn refine(&mut self, batch: &SceneBatch, policy: &Policy) -> Result<RefineOutput> {
+        batch
+            .check_model(self.config())
+            .map_err(|p| Error::Input(format!("scene batch: {p}")))?;
+        refine(self.backend.as_mut(), &self.weights.config, batch, policy)
+    }
+}
