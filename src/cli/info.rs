@@ -29,6 +29,9 @@ pub fn run(args: InfoArgs) -> Result<()> {
         );
         println!("iterations I     {}", c.iterations);
         println!("heads            {}", c.num_heads);
+        if let Some(k) = c.num_modes {
+            println!("modes K          {k}");
+        }
         println!(
             "radius           r_lo {} m, r_hi {} m, decay {}",
             c.r_lo, c.r_hi, c.radius_decay

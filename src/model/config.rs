@@ -23,6 +23,9 @@ pub struct ModelConfig {
     pub r_hi: f32,
     /// Radius at iteration 0 as a fraction of the path length; halves every iteration.
     pub radius_decay: f32,
+    /// K the weights were trained for, when the file says (`num_modes` metadata); the shapes
+    /// do not fix it.
+    pub num_modes: Option<usize>,
 }
 
 impl ModelConfig {
@@ -75,6 +78,7 @@ mod tests {
             r_lo: 2.0,
             r_hi: 10.0,
             radius_decay: 0.8,
+            num_modes: None,
         }
     }
 

@@ -277,6 +277,9 @@ impl Weights {
             .metadata("r_hi", c.r_hi.to_string())
             .metadata("radius_decay", c.radius_decay.to_string())
             .metadata("num_heads", c.num_heads.to_string());
+        if let Some(k) = c.num_modes {
+            writer.metadata("num_modes", k.to_string());
+        }
         writer
     }
 }
@@ -391,6 +394,20 @@ fn infer_config(file: &TensorFile, names: &BTreeMap<&str, &str>) -> Result<Model
         r_lo: meta("r_lo", 2.0)?,
         r_hi: meta("r_hi", 10.0)?,
         radius_decay: meta("radius_decay", 0.8)?,
+        num_modes: match file.metadata().get("num_modes") {
+            None => None,
+            Some(text) => Some(
+                text.trim()
+                    .parse::<usize>()
+                    .ok()
+                    .filter(|&k| k > 0)
+                    .ok_or_else(|| FileError::Metadata {
+                        path: label.to_string(),
+                        key: "num_modes".to_string(),
+                        problem: format!("`{text}` is not a positive integer"),
+                    })?,
+            ),
+        },
     };
     if !(config.r_lo > 0.0 && config.r_lo <= config.r_hi) {
         return Err(FileError::Metadata {

@@ -262,8 +262,16 @@ impl SceneBatch {
         Ok(())
     }
 
-    /// Checks that the batch fits a model: K is free, T and D must agree.
+    /// Checks that the batch fits a model: T and D must agree, and K too when the weights say
+    /// which K they were trained for.
     pub fn check_model(&self, config: &ModelConfig) -> Result<(), TensorProblem> {
+        if let Some(k) = config.num_modes.filter(|&k| k != self.modes) {
+            let problem = format!(
+                "K = {} modes, but the weights were trained for K = {k}",
+                self.modes
+            );
+            return Err(TensorProblem::new("traj", problem));
+        }
         if self.steps != config.future_steps {
             let problem = format!(
                 "T = {} future steps, but the weights were trained for T = {}",

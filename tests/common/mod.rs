@@ -123,3 +123,100 @@ pub fn assert_exact(what: &str, got: &[i32], want: &[i32], shape: &[usize]) {
         );
     }
 }
+
+/// A safetensors file as raw (name, dtype, shape, bytes) entries, for tests that corrupt inputs.
+pub struct RawFile {
+    pub tensors: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)>,
+    pub metadata: std::collections::HashMap<String, String>,
+}
+
+impl RawFile {
+    pub fn load(path: &Path) -> Self {
+        let bytes = std::fs::read(path).unwrap();
+        let parsed = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        let tensors = parsed
+            .iter()
+            .map(|(n, v)| {
+                (
+                    n.to_string(),
+                    v.dtype(),
+                    v.shape().to_vec(),
+                    v.data().to_vec(),
+                )
+            })
+            .collect();
+        Self {
+            tensors,
+            metadata: header.metadata().clone().unwrap_or_default(),
+        }
+    }
+
+    pub fn remove(&mut self, name: &str) -> &mut Self {
+        self.tensors.retain(|t| t.0 != name);
+        self
+    }
+
+    pub fn set(
+        &mut self,
+        name: &str,
+        dtype: safetensors::Dtype,
+        shape: Vec<usize>,
+        bytes: Vec<u8>,
+    ) -> &mut Self {
+        self.remove(name);
+        self.tensors.push((name.to_string(), dtype, shape, bytes));
+        self
+    }
+
+    pub fn set_f32(&mut self, name: &str, shape: Vec<usize>, data: &[f32]) -> &mut Self {
+        self.set(
+            name,
+            safetensors::Dtype::F32,
+            shape,
+            data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        )
+    }
+
+    pub fn get_f32(&self, name: &str) -> (Vec<usize>, Vec<f32>) {
+        let t = self.tensors.iter().find(|t| t.0 == name).unwrap();
+        (
+            t.2.clone(),
+            t.3.chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect(),
+        )
+    }
+
+    pub fn rename(&mut self, from: &str, to: &str) -> &mut Self {
+        for t in &mut self.tensors {
+            if t.0 == from {
+                t.0 = to.to_string();
+            }
+        }
+        self
+    }
+
+    pub fn save(&self, path: &Path) {
+        let views: Vec<(String, safetensors::tensor::TensorView)> = self
+            .tensors
+            .iter()
+            .map(|(n, d, s, b)| {
+                (
+                    n.clone(),
+                    safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap(),
+                )
+            })
+            .collect();
+        let meta = (!self.metadata.is_empty()).then(|| self.metadata.clone());
+        std::fs::write(path, safetensors::serialize(views, meta).unwrap()).unwrap();
+    }
+}
+
+/// A fresh empty folder under the target dir for one test's files.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
