@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use crate::cpu::CpuBackend;
 use crate::error::{Error, Result};
+use crate::fused::FusedCpuBackend;
 use crate::model::{ModelConfig, Weights};
 use crate::scene::{RefineOutput, SceneBatch};
 use crate::schedule::{Backend, Policy, refine};
@@ -13,7 +14,10 @@ use crate::schedule::{Backend, Policy, refine};
 /// Which compute path to use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Device {
+    /// The fused, multi-threaded CPU path.
     Cpu,
+    /// The readable CPU reference path (f64 activations).
+    Reference,
     Gpu,
     /// A hardware GPU when there is one, else the fastest path on this machine.
     #[default]
@@ -25,9 +29,10 @@ impl FromStr for Device {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "cpu" => Ok(Self::Cpu),
+            "reference" => Ok(Self::Reference),
             "gpu" => Ok(Self::Gpu),
             "auto" => Ok(Self::Auto),
-            _ => Err(format!("unknown device `{s}` (expected cpu, gpu or auto)")),
+            _ => Err(format!("unknown device `{s}` (expected cpu, reference, gpu or auto)")),
         }
     }
 }
@@ -36,6 +41,7 @@ impl fmt::Display for Device {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
             Self::Cpu => "cpu",
+            Self::Reference => "reference",
             Self::Gpu => "gpu",
             Self::Auto => "auto",
         })
@@ -53,7 +59,8 @@ impl Engine {
     pub fn new(weights: Weights, device: Device) -> Result<Self> {
         let weights = Arc::new(weights);
         let backend: Box<dyn Backend> = match device {
-            Device::Cpu | Device::Auto => Box::new(CpuBackend::new(weights.clone())),
+            Device::Cpu | Device::Auto => Box::new(FusedCpuBackend::new(weights.clone())),
+            Device::Reference => Box::new(CpuBackend::new(weights.clone())),
             Device::Gpu => {
                 return Err(Error::Device(
                     "the GPU path is not built yet; use --device cpu".into(),

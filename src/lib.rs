@@ -8,6 +8,8 @@
 pub mod cpu;
 pub mod engine;
 pub mod error;
+pub mod flops;
+pub mod fused;
 pub mod metrics;
 pub mod model;
 pub mod scene;

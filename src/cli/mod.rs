@@ -1,5 +1,6 @@
 //! Subcommands of the `smartrefine` binary; each lives in its own file.
 
+mod bench;
 mod eval;
 mod info;
 mod refine;
@@ -30,6 +31,8 @@ enum Command {
     Refine(refine::RefineArgs),
     /// Score predictions (or the batch's own proposals) against the ground truth.
     Eval(eval::EvalArgs),
+    /// Measure throughput and FLOPs of refining a scene file.
+    Bench(bench::BenchArgs),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -37,6 +40,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Info(a) => info::run(a),
         Command::Refine(a) => refine::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Bench(a) => bench::run(a),
     }
 }
 
@@ -74,7 +78,7 @@ pub struct EngineArgs {
     /// Weight file (safetensors, official parameter names).
     #[arg(long)]
     pub weights: PathBuf,
-    /// Compute path: cpu, gpu or auto.
+    /// Compute path: cpu (fused), reference (readable f64 reference), gpu, or auto.
     #[arg(long, default_value_t = Device::Auto)]
     pub device: Device,
 }

@@ -55,12 +55,26 @@ pub fn anchor(scene_traj: &[[f32; 2]], config: &ModelConfig, segment: usize) -> 
 
 /// Indices (into `positions`) of every point strictly closer than `radius` to `centre`.
 pub fn neighbours(positions: &[[f32; 2]], centre: [f32; 2], radius: f32) -> Vec<usize> {
-    positions
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| distance(**p, centre) < radius)
-        .map(|(j, _)| j)
-        .collect()
+    let mut found = Vec::new();
+    neighbours_into(positions, centre, radius, 0, &mut found);
+    found.into_iter().map(|j| j as usize).collect()
+}
+
+/// `neighbours`, writing `first + index` into `out` (cleared first): the one definition of
+/// retrieval every CPU path shares, so their neighbour sets agree exactly.
+pub fn neighbours_into(
+    positions: &[[f32; 2]],
+    centre: [f32; 2],
+    radius: f32,
+    first: usize,
+    out: &mut Vec<u32>,
+) {
+    out.clear();
+    for (j, p) in positions.iter().enumerate() {
+        if distance(*p, centre) < radius {
+            out.push((first + j) as u32);
+        }
+    }
 }
 
 /// Rotates `v` by `-theta`, from the scene frame into a frame whose x axis points along `theta`.

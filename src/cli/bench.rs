@@ -1,0 +1,117 @@
+//! `smartrefine bench`: throughput of refining a scene file in batches, with the model's FLOPs.
+//! One untimed warm-up pass, then `--repeat` timed passes over the whole file; each batch is
+//! timed on its own, and every timed region ends when the backend has returned its results.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::Args;
+use smartrefine::engine::Engine;
+use smartrefine::flops::Work;
+use smartrefine::model::Weights;
+use smartrefine::scene::read_batch;
+use smartrefine::{Error, Result};
+
+use super::{EngineArgs, PolicyArgs};
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(flatten)]
+    engine: EngineArgs,
+    /// Scene batch (safetensors).
+    #[arg(long)]
+    scenes: PathBuf,
+    /// Scenes per batch (default: the whole file as one batch).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Timed passes over the file.
+    #[arg(long, default_value_t = 10)]
+    repeat: usize,
+    #[command(flatten)]
+    policy: PolicyArgs,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Median, minimum and maximum of a sample.
+fn spread(values: &mut [f64]) -> (f64, f64, f64) {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    let median = if n % 2 == 1 { values[n / 2] } else { (values[n / 2 - 1] + values[n / 2]) / 2.0 };
+    (median, values[0], values[n - 1])
+}
+
+pub fn run(args: BenchArgs) -> Result<()> {
+    let weights = Weights::load(&args.engine.weights)?;
+    let file = read_batch(&args.scenes)?;
+    file.check_model(&weights.config).map_err(|p| p.in_file(&args.scenes.display().to_string()))?;
+    if file.scenes() == 0 || args.repeat == 0 {
+        return Err(Error::Input("bench needs at least one scene and --repeat of at least 1".into()));
+    }
+    let policy = args.policy.policy(weights.config.iterations);
+    let config = weights.config.clone();
+    let mut engine = Engine::new(weights, args.engine.device)?;
+    let size = args.batch.unwrap_or(file.scenes()).clamp(1, file.scenes());
+    let indices: Vec<usize> = (0..file.scenes()).collect();
+    let batches: Vec<_> = indices.chunks(size).map(|c| file.select(c)).collect();
+
+    // Warm-up pass: also gives the work done, which every timed pass repeats exactly.
+    let mut work = Work::default();
+    for b in &batches {
+        let w = Work::of(&engine.refine(b, &policy)?);
+        work.scenes += w.scenes;
+        work.neighbours += w.neighbours;
+        work.mode_iterations += w.mode_iterations;
+        work.anchors += w.anchors;
+    }
+    let mut batch_ms = Vec::with_capacity(args.repeat * batches.len());
+    let mut pass_s = Vec::with_capacity(args.repeat);
+    for _ in 0..args.repeat {
+        let pass = Instant::now();
+        for b in &batches {
+            let t = Instant::now();
+            engine.refine(b, &policy)?;
+            batch_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        pass_s.push(pass.elapsed().as_secs_f64());
+    }
+    let (ms, ms_min, ms_max) = spread(&mut batch_ms);
+    let (pass, pass_min, pass_max) = spread(&mut pass_s);
+    let scenes = file.scenes() as f64;
+    let flops = work.flops(&config, file.modes) as f64;
+    let scenes_per_sec = scenes / pass;
+    let mean_iterations = work.mode_iterations as f64 / file.modes as f64 / scenes;
+    let (device, adapter) = (args.engine.device.to_string(), engine.describe());
+    if args.json {
+        let report = serde_json::json!({
+            "scenes": file.scenes(),
+            "batch": size,
+            "repeat": args.repeat,
+            "fixed": policy.fixed,
+            "threshold": policy.threshold,
+            "scenes_per_sec": scenes_per_sec,
+            "scenes_per_sec_min": scenes / pass_max,
+            "scenes_per_sec_max": scenes / pass_min,
+            "ms_per_batch": ms,
+            "ms_per_batch_min": ms_min,
+            "ms_per_batch_max": ms_max,
+            "edges_per_scene": work.neighbours as f64 / scenes,
+            "mflops_per_scene": flops / scenes / 1e6,
+            "gflops_per_sec": flops / pass / 1e9,
+            "mean_iterations": mean_iterations,
+            "device": device,
+            "adapter": adapter,
+        });
+        println!("{report}");
+    } else {
+        println!("device        {device}: {adapter}");
+        println!("scenes        {} in batches of {size}, {} timed passes", file.scenes(), args.repeat);
+        println!("ms per batch  {ms:.3} median ({ms_min:.3} - {ms_max:.3})");
+        println!("scenes/s      {scenes_per_sec:.1} median ({:.1} - {:.1})", scenes / pass_max, scenes / pass_min);
+        println!("iterations    {mean_iterations:.2} per scene{}", if policy.fixed { " (fixed)" } else { "" });
+        println!("neighbours    {:.0} per scene", work.neighbours as f64 / scenes);
+        println!("model FLOPs   {:.1} MFLOPs per scene, {:.1} GFLOP/s", flops / scenes / 1e6, flops / pass / 1e9);
+    }
+    Ok(())
+}

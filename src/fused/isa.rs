@@ -1,0 +1,110 @@
+//! Instruction-set dispatch: the fused kernels are generic and `#[inline(always)]`, and these
+//! entry points compile them once per instruction set. The best one this processor supports is
+//! chosen once, at run time.
+
+use super::anchor::Scratch;
+use super::scene::{FusedState, iterate, start};
+use super::weights::FusedWeights;
+use crate::model::ModelConfig;
+use crate::scene::SceneBatch;
+
+/// The instruction sets the fused path is compiled for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Isa {
+    /// x86-64 with AVX-512 (F, VL) and FMA.
+    Avx512,
+    /// x86-64 with AVX2 and FMA.
+    Avx2,
+    /// Whatever the target compiles for by default (fused multiply-add where it is baseline).
+    Portable,
+}
+
+impl Isa {
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl") && is_x86_feature_detected!("fma") {
+                return Self::Avx512;
+            }
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                return Self::Avx2;
+            }
+        }
+        Self::Portable
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Avx512 => "AVX-512",
+            Self::Avx2 => "AVX2+FMA",
+            Self::Portable => "portable",
+        }
+    }
+}
+
+/// Fused multiply-add is part of the baseline on aarch64.
+const PORTABLE_FMA: bool = cfg!(target_arch = "aarch64");
+
+macro_rules! entry_points {
+    ($start:ident, $iterate:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        fn $start(fw: &FusedWeights, c: &ModelConfig, b: &SceneBatch, s: usize, max: usize) -> (FusedState, Vec<f32>) {
+            start::<true>(fw, c, b, s, max)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        #[allow(clippy::too_many_arguments)]
+        fn $iterate(
+            fw: &FusedWeights,
+            c: &ModelConfig,
+            b: &SceneBatch,
+            s: usize,
+            state: &mut FusedState,
+            iteration: usize,
+            scratch: &mut Scratch,
+        ) -> Vec<f32> {
+            iterate::<true>(fw, c, b, s, state, iteration, scratch)
+        }
+    };
+}
+
+entry_points!(start_avx512, iterate_avx512, "avx512f,avx512vl,avx2,fma");
+entry_points!(start_avx2, iterate_avx2, "avx2,fma");
+
+/// Step 0 of scene `s` with the given instruction set.
+pub fn start_scene(isa: Isa, fw: &FusedWeights, c: &ModelConfig, b: &SceneBatch, s: usize, max: usize) -> (FusedState, Vec<f32>) {
+    match isa {
+        // SAFETY: `Isa::detect` returned this variant only after checking the features.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { start_avx512(fw, c, b, s, max) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { start_avx2(fw, c, b, s, max) },
+        _ => start::<PORTABLE_FMA>(fw, c, b, s, max),
+    }
+}
+
+/// Iteration `iteration` of scene `s` with the given instruction set.
+#[allow(clippy::too_many_arguments)]
+pub fn iterate_scene(
+    isa: Isa,
+    fw: &FusedWeights,
+    c: &ModelConfig,
+    b: &SceneBatch,
+    s: usize,
+    state: &mut FusedState,
+    iteration: usize,
+    scratch: &mut Scratch,
+) -> Vec<f32> {
+    match isa {
+        // SAFETY: `Isa::detect` returned this variant only after checking the features.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { iterate_avx512(fw, c, b, s, state, iteration, scratch) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { iterate_avx2(fw, c, b, s, state, iteration, scratch) },
+        _ => iterate::<PORTABLE_FMA>(fw, c, b, s, state, iteration, scratch),
+    }
+}

@@ -1,0 +1,177 @@
+//! The model's parameters re-laid for the fused CPU path: every matrix input-major (`[in][out]`)
+//! so products broadcast inputs against contiguous output rows, the two per-neighbour second
+//! layers stacked into one 128 x 64 product, the biases that are constant per anchor summed, and
+//! the three categorical embeddings pre-added into one 12-row table.
+
+use super::kernels::{W, layer_norm_row, matvec, relu};
+use crate::model::{HIDDEN, LayerNorm, Linear, Mlp, SegmentBlock, Weights};
+
+/// A linear layer with its weight transposed to `[inputs][outputs]`.
+#[derive(Debug, Clone)]
+pub struct Dense {
+    pub wt: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl Dense {
+    pub fn new(l: &Linear) -> Self {
+        let mut wt = vec![0.0; l.inputs * l.outputs];
+        for o in 0..l.outputs {
+            for i in 0..l.inputs {
+                wt[i * l.outputs + o] = l.weight[o * l.inputs + i];
+            }
+        }
+        Self { wt, bias: l.bias.clone() }
+    }
+
+    #[inline(always)]
+    pub fn apply<const FMA: bool>(&self, x: &[f32], y: &mut [f32]) {
+        matvec::<FMA>(&self.wt, &self.bias, x, y);
+    }
+}
+
+/// `Linear -> LayerNorm -> ReLU -> Linear` with transposed weights.
+#[derive(Debug, Clone)]
+pub struct DenseMlp {
+    pub first: Dense,
+    pub norm: LayerNorm,
+    pub second: Dense,
+}
+
+impl DenseMlp {
+    pub fn new(m: &Mlp) -> Self {
+        Self { first: Dense::new(&m.first), norm: m.norm.clone(), second: Dense::new(&m.second) }
+    }
+
+    #[inline(always)]
+    pub fn apply<const FMA: bool>(&self, x: &[f32], y: &mut [f32]) {
+        let mut hidden = [0.0f32; W];
+        self.first.apply::<FMA>(x, &mut hidden);
+        layer_norm_row(&mut hidden, &self.norm.weight, &self.norm.bias);
+        relu(&mut hidden);
+        self.second.apply::<FMA>(&hidden, y);
+    }
+}
+
+/// Number of (intersection, turn, traffic-control) combinations.
+pub const CATEGORIES: usize = 2 * 3 * 2;
+
+/// Row of the categorical table for a lane point's flags.
+#[inline(always)]
+pub fn category(is_intersection: u8, turn: u8, traffic_control: u8) -> usize {
+    (usize::from(is_intersection) * 3 + usize::from(turn)) * 2 + usize::from(traffic_control)
+}
+
+/// One segment block.
+#[derive(Debug, Clone)]
+pub struct FusedBlock {
+    /// First layers (2 -> 64) and norms of the lane-vector and point-minus-anchor MLPs.
+    pub edge_first: [Dense; 2],
+    pub edge_norm: [LayerNorm; 2],
+    /// Their second layers stacked: `[128][64]`, rows 0..64 lane vector, 64..128 point.
+    pub edge_second: Vec<f32>,
+    /// Sum of the two second-layer biases.
+    pub edge_bias: Vec<f32>,
+    /// The origin-minus-anchor MLP, evaluated once per anchor.
+    pub origin_mlp: DenseMlp,
+    /// `[12][64]` sums of the three categorical embeddings, indexed by `category`.
+    pub categorical: Vec<f32>,
+    pub aggr_norm_in: LayerNorm,
+    /// `[64][64]` input-major.
+    pub aggr: Dense,
+    pub aggr_norm_out: LayerNorm,
+    pub norm1: LayerNorm,
+    pub lin_q: Dense,
+    /// Key and value weights kept `[out][in]`: attention folds them onto the query and the
+    /// weighted neighbour sum instead of applying them per neighbour.
+    pub key: Linear,
+    pub value: Linear,
+    pub lin_self: Dense,
+    pub lin_ih: Dense,
+    pub lin_hh: Dense,
+    pub out_proj: Dense,
+    pub norm2: LayerNorm,
+    pub ff_in: Dense,
+    pub ff_out: Dense,
+}
+
+impl FusedBlock {
+    fn new(b: &SegmentBlock) -> Self {
+        let [m0, m1, m2] = &b.input_mlps;
+        let (s0, s1) = (Dense::new(&m0.second), Dense::new(&m1.second));
+        let mut edge_second = s0.wt.clone();
+        edge_second.extend_from_slice(&s1.wt);
+        let edge_bias = m0.second.bias.iter().zip(&m1.second.bias).map(|(a, b)| a + b).collect();
+        let mut categorical = vec![0.0; CATEGORIES * HIDDEN];
+        for i in 0..2u8 {
+            for t in 0..3u8 {
+                for c in 0..2u8 {
+                    let row = &mut categorical[category(i, t, c) * HIDDEN..][..HIDDEN];
+                    for (j, v) in row.iter_mut().enumerate() {
+                        *v = b.intersection_embed[usize::from(i) * HIDDEN + j]
+                            + b.turn_direction_embed[usize::from(t) * HIDDEN + j]
+                            + b.traffic_control_embed[usize::from(c) * HIDDEN + j];
+                    }
+                }
+            }
+        }
+        Self {
+            edge_first: [Dense::new(&m0.first), Dense::new(&m1.first)],
+            edge_norm: [m0.norm.clone(), m1.norm.clone()],
+            edge_second,
+            edge_bias,
+            origin_mlp: DenseMlp::new(m2),
+            categorical,
+            aggr_norm_in: b.aggr_norm_in.clone(),
+            aggr: Dense::new(&b.aggr_linear),
+            aggr_norm_out: b.aggr_norm_out.clone(),
+            norm1: b.norm1.clone(),
+            lin_q: Dense::new(&b.lin_q),
+            key: b.lin_k.clone(),
+            value: b.lin_v.clone(),
+            lin_self: Dense::new(&b.lin_self),
+            lin_ih: Dense::new(&b.lin_ih),
+            lin_hh: Dense::new(&b.lin_hh),
+            out_proj: Dense::new(&b.out_proj),
+            norm2: b.norm2.clone(),
+            ff_in: Dense::new(&b.ff_in),
+            ff_out: Dense::new(&b.ff_out),
+        }
+    }
+}
+
+/// Every parameter, re-laid.
+#[derive(Debug, Clone)]
+pub struct FusedWeights {
+    pub fc_encoder: Dense,
+    pub pos_embed: Vec<f32>,
+    pub blocks: Vec<FusedBlock>,
+    pub offset_loc: DenseMlp,
+    pub offset_scale: DenseMlp,
+    pub logit: DenseMlp,
+    /// GRU input and hidden products, `[64][192]` each (gates r, z, n).
+    pub gru_input: Dense,
+    pub gru_hidden: Dense,
+    pub score_head: DenseMlp,
+}
+
+impl FusedWeights {
+    pub fn new(w: &Weights) -> Self {
+        Self {
+            fc_encoder: Dense::new(&w.fc_encoder),
+            pos_embed: w.pos_embed.clone(),
+            blocks: w.blocks.iter().map(FusedBlock::new).collect(),
+            offset_loc: DenseMlp::new(&w.offset_loc),
+            offset_scale: DenseMlp::new(&w.offset_scale),
+            logit: DenseMlp::new(&w.logit),
+            gru_input: Dense::new(&w.score_gru.input),
+            gru_hidden: Dense::new(&w.score_gru.hidden),
+            score_head: DenseMlp::new(&w.score_head),
+        }
+    }
+
+    /// Row `index` of `pos_embed`.
+    pub fn pos(&self, index: usize) -> &[f32] {
+        &self.pos_embed[index * HIDDEN..(index + 1) * HIDDEN]
+    }
+}
