@@ -1,46 +1,54 @@
-//! Encoding and attention for one anchor, fused over tiles of neighbours (the CPU twin of
-//! `cpu::encoder::{edge_embedding, attend}`): each tile's embeddings are built in cache, scored
-//! against the key-folded query, and folded into a running softmax, so no per-neighbour tensor
-//! outlives its tile.
+//! Encoding and attention for one anchor (the CPU twin of `cpu::encoder::{edge_embedding,
+//! attend}`), over tiles of neighbours stored feature-major (`tile.rs`).
 //!
-//! Two exact rewrites cut the per-neighbour work in half. Keys are never formed:
-//! `q_h . (K_h n + b_h) = (K_h^T q_h) . n + q_h . b_h`, and the last term is the same for every
-//! neighbour of a head, so it cancels in the softmax. Values are applied after the sum:
-//! `sum_j a_j (V_h n_j + c_h) = V_h (sum_j a_j n_j) + c_h` because the weights sum to one.
-//! The origin-minus-anchor input MLP is the same for every neighbour and runs once per anchor.
+//! Pass 1 builds each tile's embeddings `n_j` and per-head scores; the softmax then runs over all
+//! scores of the anchor; pass 2 sums `alpha_j n_j` per head. Exact rewrites halve the work:
+//! - keys are never formed: `q_h . (K_h n + b_h) = (K_h^T q_h) . n + q_h . b_h`, and the last
+//!   term is the same for every neighbour of a head, so it cancels in the softmax;
+//! - values are applied after the sum: `sum_j a_j (V_h n_j + c_h) = V_h (sum_j a_j n_j) + c_h`,
+//!   the weights summing to one;
+//! - the origin-minus-anchor MLP and both second-layer biases are per-anchor constants, and the
+//!   categorical embeddings enter the stacked second-layer product as a one-hot input.
 
-use super::kernels::{W, dot_row, gemm_rows, layer_norm_row, relu};
-use super::weights::{FusedBlock, category};
+use super::kernels::{W, dot_row};
+use super::simd::Simd;
+use super::tile::{TILE, columns, columns_mut, exp, layer_norm, product, relu};
+use super::weights::{CATEGORIES, FusedBlock, category};
 use crate::cpu::geometry::Anchor;
 use crate::scene::LanePoints;
 
-/// Neighbours per tile.
-pub const TILE: usize = 32;
+/// Rows of the stacked per-neighbour input: two 64-wide hidden layers and the one-hot categories.
+pub const EDGE_INPUTS: usize = 2 * W + CATEGORIES;
 
 /// Per-thread buffers reused across anchors.
 pub struct Scratch {
+    /// `[EDGE_INPUTS][TILE]` input of the stacked second layer.
     features: Vec<f32>,
+    /// `[64][TILE]` pre-aggregation activations.
     z: Vec<f32>,
-    n: Vec<f32>,
-    logits: Vec<f32>,
-    running_max: Vec<f32>,
-    total: Vec<f32>,
-    acc: Vec<f32>,
+    /// `[tiles][64][TILE]` embeddings of every neighbour of the anchor.
+    embeddings: Vec<f32>,
+    /// `[tiles][heads][TILE]` scores, then softmax numerators.
+    scores: Vec<f32>,
+    /// Lane-point indices retrieved for the current anchor.
     pub neighbours: Vec<u32>,
 }
 
 impl Scratch {
-    pub fn new(heads: usize) -> Self {
+    pub fn new() -> Self {
         Self {
-            features: vec![0.0; TILE * 2 * W],
-            z: vec![0.0; TILE * W],
-            n: vec![0.0; TILE * W],
-            logits: vec![0.0; TILE * heads],
-            running_max: vec![0.0; heads],
-            total: vec![0.0; heads],
-            acc: vec![0.0; heads * W],
+            features: vec![0.0; EDGE_INPUTS * TILE],
+            z: vec![0.0; W * TILE],
+            embeddings: Vec::new(),
+            scores: Vec::new(),
             neighbours: Vec::new(),
         }
+    }
+}
+
+impl Default for Scratch {
+    fn default() -> Self {
+        Self::new()
     }
 }
 
@@ -67,10 +75,109 @@ pub fn fold_query(block: &FusedBlock, q: &[f32], heads: usize, qk: &mut [f32]) {
     }
 }
 
-/// The attention output `m` for one anchor, or zeros when it has no neighbours.
+/// First layer of an edge MLP (2 -> 64) for a tile, then LayerNorm and ReLU, into `out`.
+#[inline(always)]
+fn edge_hidden<S: Simd>(block: &FusedBlock, which: usize, fx: S::V, fy: S::V, out: &mut [f32]) {
+    let layer = &block.edge_first[which];
+    for (c, col) in columns_mut(out).iter_mut().take(W).enumerate() {
+        let (w0, w1, b) = (layer.weight[2 * c], layer.weight[2 * c + 1], layer.bias[c]);
+        S::store(S::mul_add(S::splat(w1), fy, S::mul_add(S::splat(w0), fx, S::splat(b))), col);
+    }
+    let norm = &block.edge_norm[which];
+    layer_norm::<S>(out, &norm.weight, &norm.bias);
+    relu::<S>(out);
+}
+
+/// Pass 1 for one tile: embeddings into `embeddings`, per-head scores into `scores` (padding lanes
+/// get -inf, so they weigh nothing).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-pub fn attend<const FMA: bool>(
+fn encode_tile<S: Simd, const OB: usize>(
+    block: &FusedBlock,
+    tile: &[u32],
+    anchor: [f32; 2],
+    (sin, cos): (f32, f32),
+    base: &[f32; W],
+    lanes: &LanePoints,
+    qk: &[f32],
+    features: &mut [f32],
+    z: &mut [f32],
+    embeddings: &mut [f32],
+    scores: &mut [f32],
+) {
+    let (mut vx, mut vy, mut px, mut py) = ([0.0f32; TILE], [0.0f32; TILE], [0.0f32; TILE], [0.0f32; TILE]);
+    features[2 * W * TILE..].fill(0.0);
+    for (r, &j) in tile.iter().enumerate() {
+        let j = j as usize;
+        let p = lanes.positions[j];
+        let v = rotate(lanes.vectors[j], sin, cos);
+        let d = rotate([p[0] - anchor[0], p[1] - anchor[1]], sin, cos);
+        (vx[r], vy[r], px[r], py[r]) = (v[0], v[1], d[0], d[1]);
+        let cat = category(lanes.is_intersection[j], lanes.turn_direction[j], lanes.traffic_control[j]);
+        features[(2 * W + cat) * TILE + r] = 1.0;
+    }
+    let (hidden, _) = features.split_at_mut(2 * W * TILE);
+    let (h0, h1) = hidden.split_at_mut(W * TILE);
+    edge_hidden::<S>(block, 0, S::load(&vx), S::load(&vy), h0);
+    edge_hidden::<S>(block, 1, S::load(&px), S::load(&py), h1);
+
+    for (col, b) in columns_mut(z).iter_mut().zip(base) {
+        S::store(S::splat(*b), col);
+    }
+    product::<S, OB>(&block.edge_second, features, EDGE_INPUTS, z);
+    layer_norm::<S>(z, &block.aggr_norm_in.weight, &block.aggr_norm_in.bias);
+    relu::<S>(z);
+    for (col, b) in columns_mut(embeddings).iter_mut().zip(&block.aggr.bias) {
+        S::store(S::splat(*b), col);
+    }
+    product::<S, OB>(&block.aggr.wt, z, W, embeddings);
+    layer_norm::<S>(embeddings, &block.aggr_norm_out.weight, &block.aggr_norm_out.bias);
+
+    let cols = columns(embeddings);
+    let mut padding = [0.0f32; TILE];
+    padding[tile.len()..].fill(f32::NEG_INFINITY);
+    let padding = S::load(&padding);
+    for (h, out) in columns_mut(scores).iter_mut().enumerate() {
+        let mut s = padding;
+        for (c, col) in cols.iter().take(W).enumerate() {
+            s = S::mul_add(S::splat(qk[h * W + c]), S::load(col), s);
+        }
+        S::store(s, out);
+    }
+}
+
+/// Pass 2 for heads `first..first + HN`: `sums[h][c] = sum_j p_hj n_jc` over every tile.
+#[inline(always)]
+fn weighted_sums<S: Simd, const HN: usize>(
+    embeddings: &[f32],
+    scores: &[f32],
+    tiles: usize,
+    heads: usize,
+    first: usize,
+    sums: &mut [f32],
+) {
+    let (e, p) = (columns(embeddings), columns(scores));
+    for c in (0..W).step_by(2) {
+        let mut acc = [[S::splat(0.0); 2]; HN];
+        for t in 0..tiles {
+            let (e0, e1) = (S::load(&e[t * W + c]), S::load(&e[t * W + c + 1]));
+            for (h, a) in acc.iter_mut().enumerate() {
+                let ph = S::load(&p[t * heads + first + h]);
+                a[0] = S::mul_add(ph, e0, a[0]);
+                a[1] = S::mul_add(ph, e1, a[1]);
+            }
+        }
+        for (h, a) in acc.iter().enumerate() {
+            sums[(first + h) * W + c] = S::reduce_add(a[0]);
+            sums[(first + h) * W + c + 1] = S::reduce_add(a[1]);
+        }
+    }
+}
+
+/// The attention output `m` of one anchor over `scratch.neighbours`; zeros when there are none.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn attend<const FMA: bool, S: Simd, const OB: usize>(
     block: &FusedBlock,
     heads: usize,
     anchor: Anchor,
@@ -81,93 +188,75 @@ pub fn attend<const FMA: bool>(
     m: &mut [f32; W],
 ) {
     m.fill(0.0);
-    let neighbours = std::mem::take(&mut scratch.neighbours);
+    let Scratch { features, z, embeddings, scores, neighbours } = scratch;
     if neighbours.is_empty() {
-        scratch.neighbours = neighbours;
         return;
     }
-    let (sin, cos) = anchor.heading.sin_cos();
+    let tiles = neighbours.len().div_ceil(TILE);
+    embeddings.resize(tiles * W * TILE, 0.0);
+    scores.resize(tiles * heads * TILE, 0.0);
+    let rotation = anchor.heading.sin_cos();
     let a = anchor.position;
 
-    // Per-anchor constant: both second-layer biases plus the origin-minus-anchor MLP.
     let mut base = [0.0f32; W];
-    let ao = rotate([origin[0] - a[0], origin[1] - a[1]], sin, cos);
+    let ao = rotate([origin[0] - a[0], origin[1] - a[1]], rotation.0, rotation.1);
     block.origin_mlp.apply::<FMA>(&ao, &mut base);
     for (b, e) in base.iter_mut().zip(&block.edge_bias) {
         *b += e;
     }
+    for (t, tile) in neighbours.chunks(TILE).enumerate() {
+        encode_tile::<S, OB>(
+            block,
+            tile,
+            a,
+            rotation,
+            &base,
+            lanes,
+            qk,
+            features,
+            z,
+            &mut embeddings[t * W * TILE..(t + 1) * W * TILE],
+            &mut scores[t * heads * TILE..(t + 1) * heads * TILE],
+        );
+    }
 
-    let Scratch { features, z, n, logits, running_max, total, acc, .. } = scratch;
-    running_max.fill(f32::NEG_INFINITY);
-    total.fill(0.0);
-    acc.fill(0.0);
-    for tile in neighbours.chunks(TILE) {
-        let rows = tile.len();
-        for (r, &j) in tile.iter().enumerate() {
-            let j = j as usize;
-            let p = lanes.positions[j];
-            let inputs = [rotate(lanes.vectors[j], sin, cos), rotate([p[0] - a[0], p[1] - a[1]], sin, cos)];
-            for (c, f) in inputs.iter().enumerate() {
-                let out = &mut features[(r * 2 + c) * W..(r * 2 + c + 1) * W];
-                block.edge_first[c].apply::<FMA>(f, out);
-                layer_norm_row(out, &block.edge_norm[c].weight, &block.edge_norm[c].bias);
-                relu(out);
-            }
-            let cat = category(lanes.is_intersection[j], lanes.turn_direction[j], lanes.traffic_control[j]);
-            let table = &block.categorical[cat * W..(cat + 1) * W];
-            for (zc, (b, t)) in z[r * W..(r + 1) * W].iter_mut().zip(base.iter().zip(table)) {
-                *zc = b + t;
-            }
+    // Softmax numerators and denominators per head, over every tile.
+    let mut total = vec![0.0f32; heads];
+    let cols = columns_mut(scores);
+    for (h, sum) in total.iter_mut().enumerate() {
+        let mut max = S::splat(f32::NEG_INFINITY);
+        for t in 0..tiles {
+            max = S::max(max, S::load(&cols[t * heads + h]));
         }
-        gemm_rows::<FMA>(features, 2 * W, &block.edge_second, &mut z[..rows * W]);
-        for r in 0..rows {
-            let row = &mut z[r * W..(r + 1) * W];
-            layer_norm_row(row, &block.aggr_norm_in.weight, &block.aggr_norm_in.bias);
-            relu(row);
-            n[r * W..(r + 1) * W].copy_from_slice(&block.aggr.bias);
+        let max = S::splat(S::reduce_max(max));
+        let mut part = S::splat(0.0);
+        for t in 0..tiles {
+            let col = &mut cols[t * heads + h];
+            let p = exp::<S>(S::sub(S::load(col), max));
+            S::store(p, col);
+            part = S::add(part, p);
         }
-        gemm_rows::<FMA>(z, W, &block.aggr.wt, &mut n[..rows * W]);
-        for r in 0..rows {
-            layer_norm_row(&mut n[r * W..(r + 1) * W], &block.aggr_norm_out.weight, &block.aggr_norm_out.bias);
-        }
+        *sum = S::reduce_add(part);
+    }
 
-        // Scores, then the running softmax per head.
-        for r in 0..rows {
-            let nr = &n[r * W..(r + 1) * W];
-            for h in 0..heads {
-                let qh = &qk[h * W..(h + 1) * W];
-                logits[r * heads + h] = dot_row::<FMA>(nr, qh);
-            }
-        }
-        for h in 0..heads {
-            let tile_max = (0..rows).map(|r| logits[r * heads + h]).fold(f32::NEG_INFINITY, f32::max);
-            let new_max = running_max[h].max(tile_max);
-            let correction = (running_max[h] - new_max).exp();
-            total[h] *= correction;
-            let acc_h = &mut acc[h * W..(h + 1) * W];
-            for v in acc_h.iter_mut() {
-                *v *= correction;
-            }
-            for r in 0..rows {
-                let p = (logits[r * heads + h] - new_max).exp();
-                total[h] += p;
-                for (v, x) in acc_h.iter_mut().zip(&n[r * W..(r + 1) * W]) {
-                    *v += p * x;
-                }
-            }
-            running_max[h] = new_max;
-        }
+    let mut sums = vec![0.0f32; heads * W];
+    let mut first = 0;
+    while first + 8 <= heads {
+        weighted_sums::<S, 8>(embeddings, scores, tiles, heads, first, &mut sums);
+        first += 8;
+    }
+    while first < heads {
+        weighted_sums::<S, 1>(embeddings, scores, tiles, heads, first, &mut sums);
+        first += 1;
     }
 
     // m = V_h (sum_j a_j n_j) + c_h per head.
     let dh = W / heads;
     for h in 0..heads {
-        let acc_h = &acc[h * W..(h + 1) * W];
         let inv = 1.0 / total[h];
         for d in h * dh..(h + 1) * dh {
             let vd = &block.value.weight[d * W..(d + 1) * W];
-            m[d] = block.value.bias[d] + inv * dot_row::<FMA>(vd, acc_h);
+            m[d] = block.value.bias[d] + inv * dot_row::<FMA>(vd, &sums[h * W..(h + 1) * W]);
         }
     }
-    scratch.neighbours = neighbours;
 }

@@ -76,11 +76,10 @@ impl Backend for FusedCpuBackend {
                 wanted.next();
             }
         }
-        let heads = config.num_heads;
         let scores: Vec<Vec<f32>> = selected
             .into_par_iter()
             .map_init(
-                || Scratch::new(heads),
+                Scratch::new,
                 |scratch, (s, state)| iterate_scene(isa, fw, config, batch, s, state, iteration, scratch),
             )
             .collect();

@@ -4,6 +4,9 @@
 
 use super::anchor::Scratch;
 use super::scene::{FusedState, iterate, start};
+#[cfg(target_arch = "x86_64")]
+use super::simd::{Avx2, Avx512};
+use super::simd::Scalar;
 use super::weights::FusedWeights;
 use crate::model::ModelConfig;
 use crate::scene::SceneBatch;
@@ -46,7 +49,7 @@ impl Isa {
 const PORTABLE_FMA: bool = cfg!(target_arch = "aarch64");
 
 macro_rules! entry_points {
-    ($start:ident, $iterate:ident, $features:literal) => {
+    ($start:ident, $iterate:ident, $features:literal, $simd:ty, $ob:literal) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         fn $start(fw: &FusedWeights, c: &ModelConfig, b: &SceneBatch, s: usize, max: usize) -> (FusedState, Vec<f32>) {
@@ -65,13 +68,15 @@ macro_rules! entry_points {
             iteration: usize,
             scratch: &mut Scratch,
         ) -> Vec<f32> {
-            iterate::<true>(fw, c, b, s, state, iteration, scratch)
+            iterate::<true, $simd, $ob>(fw, c, b, s, state, iteration, scratch)
         }
     };
 }
 
-entry_points!(start_avx512, iterate_avx512, "avx512f,avx512vl,avx2,fma");
-entry_points!(start_avx2, iterate_avx2, "avx2,fma");
+// The last argument is how many output columns a tile product keeps in registers: 16 columns of
+// 16 lanes fill 16 of AVX-512's 32 registers; AVX2 and SSE need 2 and 4 registers per column.
+entry_points!(start_avx512, iterate_avx512, "avx512f,avx512vl,avx2,fma", Avx512, 16);
+entry_points!(start_avx2, iterate_avx2, "avx2,fma", Avx2, 8);
 
 /// Step 0 of scene `s` with the given instruction set.
 pub fn start_scene(isa: Isa, fw: &FusedWeights, c: &ModelConfig, b: &SceneBatch, s: usize, max: usize) -> (FusedState, Vec<f32>) {
@@ -105,6 +110,6 @@ pub fn iterate_scene(
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe { iterate_avx2(fw, c, b, s, state, iteration, scratch) },
-        _ => iterate::<PORTABLE_FMA>(fw, c, b, s, state, iteration, scratch),
+        _ => iterate::<PORTABLE_FMA, Scalar, 4>(fw, c, b, s, state, iteration, scratch),
     }
 }

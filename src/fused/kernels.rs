@@ -1,6 +1,6 @@
-//! Dense kernels of the fused CPU path, written so the compiler keeps accumulators in vector
-//! registers: matrix products over blocks of 4 rows against input-major weights (`[in][out]`),
-//! matrix-vector products, row LayerNorm. Everything here is `#[inline(always)]` so it is
+//! Per-vector kernels of the fused CPU path (the per-anchor and per-mode layers): matrix-vector
+//! products against input-major weights (`[in][out]`), row LayerNorm, dot products with
+//! vectorisable partial sums. Everything here is `#[inline(always)]` so it is
 //! compiled with the instruction set of the entry point that calls it (see `isa.rs`).
 //!
 //! `FMA` selects fused multiply-add (on machines that have it) or a separate multiply and add.
@@ -13,51 +13,6 @@ pub const W: usize = 64;
 #[inline(always)]
 fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
     if FMA { a.mul_add(b, c) } else { a * b + c }
-}
-
-/// `c[r] += a[r] · B` for every row r of `c` (`rows x 64`), with `a` `rows x k` and `B` `k x 64`
-/// input-major.
-#[inline(always)]
-pub fn gemm_rows<const FMA: bool>(a: &[f32], k: usize, b: &[f32], c: &mut [f32]) {
-    let rows = c.len() / W;
-    let b = &b[..k * W];
-    let mut r = 0;
-    while r + 4 <= rows {
-        let mut acc = [[0.0f32; W]; 4];
-        for (i, row) in acc.iter_mut().enumerate() {
-            row.copy_from_slice(&c[(r + i) * W..(r + i + 1) * W]);
-        }
-        let a0 = &a[r * k..(r + 1) * k];
-        let a1 = &a[(r + 1) * k..(r + 2) * k];
-        let a2 = &a[(r + 2) * k..(r + 3) * k];
-        let a3 = &a[(r + 3) * k..(r + 4) * k];
-        for (kk, brow) in b.chunks_exact(W).enumerate() {
-            let (x0, x1, x2, x3) = (a0[kk], a1[kk], a2[kk], a3[kk]);
-            for j in 0..W {
-                let bj = brow[j];
-                acc[0][j] = madd::<FMA>(x0, bj, acc[0][j]);
-                acc[1][j] = madd::<FMA>(x1, bj, acc[1][j]);
-                acc[2][j] = madd::<FMA>(x2, bj, acc[2][j]);
-                acc[3][j] = madd::<FMA>(x3, bj, acc[3][j]);
-            }
-        }
-        for (i, row) in acc.iter().enumerate() {
-            c[(r + i) * W..(r + i + 1) * W].copy_from_slice(row);
-        }
-        r += 4;
-    }
-    while r < rows {
-        let mut acc = [0.0f32; W];
-        acc.copy_from_slice(&c[r * W..(r + 1) * W]);
-        for (kk, brow) in b.chunks_exact(W).enumerate() {
-            let x = a[r * k + kk];
-            for j in 0..W {
-                acc[j] = madd::<FMA>(x, brow[j], acc[j]);
-            }
-        }
-        c[r * W..(r + 1) * W].copy_from_slice(&acc);
-        r += 1;
-    }
 }
 
 /// `y = b + x · Wt` for one vector, `Wt` input-major `[x.len()][y.len()]`.
@@ -148,26 +103,6 @@ pub fn relu(x: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn gemm_rows_matches_a_naive_product_for_every_row_remainder() {
-        for rows in [1, 3, 4, 5, 8, 11] {
-            let k = 7;
-            let a: Vec<f32> = (0..rows * k).map(|i| ((i * 37 % 11) as f32 - 5.0) / 4.0).collect();
-            let b: Vec<f32> = (0..k * W).map(|i| ((i * 53 % 17) as f32 - 8.0) / 8.0).collect();
-            let init: Vec<f32> = (0..rows * W).map(|i| (i % 5) as f32).collect();
-            for fma in [false, true] {
-                let mut c = init.clone();
-                if fma { gemm_rows::<true>(&a, k, &b, &mut c) } else { gemm_rows::<false>(&a, k, &b, &mut c) }
-                for r in 0..rows {
-                    for j in 0..W {
-                        let want: f32 = init[r * W + j] + (0..k).map(|kk| a[r * k + kk] * b[kk * W + j]).sum::<f32>();
-                        assert!((c[r * W + j] - want).abs() < 1e-4, "rows {rows} r {r} j {j}");
-                    }
-                }
-            }
-        }
-    }
 
     #[test]
     fn matvec_is_bias_plus_product() {

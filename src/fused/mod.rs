@@ -7,6 +7,8 @@ mod backend;
 mod isa;
 mod kernels;
 mod scene;
+mod simd;
+mod tile;
 mod weights;
 
 pub use backend::FusedCpuBackend;

@@ -3,6 +3,7 @@
 
 use super::anchor::{Scratch, attend, fold_query};
 use super::kernels::{W, layer_norm_row, relu};
+use super::simd::Simd;
 use super::weights::FusedWeights;
 use crate::cpu::geometry::{anchor, neighbours_into, path_length, to_scene_frame};
 use crate::cpu::refine::MIN_SCALE;
@@ -94,7 +95,7 @@ pub fn start<const FMA: bool>(
 /// Iteration `iteration` for scene `s`; returns the K new scores.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-pub fn iterate<const FMA: bool>(
+pub fn iterate<const FMA: bool, S: Simd, const OB: usize>(
     fw: &FusedWeights,
     config: &ModelConfig,
     batch: &SceneBatch,
@@ -134,7 +135,7 @@ pub fn iterate<const FMA: bool>(
             layer_norm_row(&mut xn, &block.norm1.weight, &block.norm1.bias);
             block.lin_q.apply::<FMA>(&xn, &mut q);
             fold_query(block, &q, heads, &mut qk);
-            attend::<FMA>(block, heads, anchor, origin, &batch.lanes, &qk, scratch, &mut m);
+            attend::<FMA, S, OB>(block, heads, anchor, origin, &batch.lanes, &qk, scratch, &mut m);
 
             // Gated update, output projection, feed-forward.
             block.lin_ih.apply::<FMA>(&m, &mut gi);

@@ -65,17 +65,17 @@ pub fn category(is_intersection: u8, turn: u8, traffic_control: u8) -> usize {
 /// One segment block.
 #[derive(Debug, Clone)]
 pub struct FusedBlock {
-    /// First layers (2 -> 64) and norms of the lane-vector and point-minus-anchor MLPs.
-    pub edge_first: [Dense; 2],
+    /// First layers (2 -> 64, kept `[out][in]`) and norms of the lane-vector and
+    /// point-minus-anchor MLPs.
+    pub edge_first: [Linear; 2],
     pub edge_norm: [LayerNorm; 2],
-    /// Their second layers stacked: `[128][64]`, rows 0..64 lane vector, 64..128 point.
+    /// Input-major `[140][64]`: rows 0..64 the lane-vector MLP's second layer, 64..128 the point
+    /// MLP's, 128..140 the sums of the three categorical embeddings indexed by `category`.
     pub edge_second: Vec<f32>,
     /// Sum of the two second-layer biases.
     pub edge_bias: Vec<f32>,
     /// The origin-minus-anchor MLP, evaluated once per anchor.
     pub origin_mlp: DenseMlp,
-    /// `[12][64]` sums of the three categorical embeddings, indexed by `category`.
-    pub categorical: Vec<f32>,
     pub aggr_norm_in: LayerNorm,
     /// `[64][64]` input-major.
     pub aggr: Dense,
@@ -115,13 +115,13 @@ impl FusedBlock {
                 }
             }
         }
+        edge_second.extend_from_slice(&categorical);
         Self {
-            edge_first: [Dense::new(&m0.first), Dense::new(&m1.first)],
+            edge_first: [m0.first.clone(), m1.first.clone()],
             edge_norm: [m0.norm.clone(), m1.norm.clone()],
             edge_second,
             edge_bias,
             origin_mlp: DenseMlp::new(m2),
-            categorical,
             aggr_norm_in: b.aggr_norm_in.clone(),
             aggr: Dense::new(&b.aggr_linear),
             aggr_norm_out: b.aggr_norm_out.clone(),

@@ -1,0 +1,146 @@
+//! Kernels over tiles of neighbours stored feature-major: a tile is `[features][TILE]`, one
+//! neighbour per lane, so every per-neighbour operation (LayerNorm statistics, products, scores,
+//! exponentials) is a vertical vector operation with no horizontal sums. Written against the
+//! `Simd` vector type; all `#[inline(always)]`, compiled per instruction set by `isa.rs`.
+
+use super::kernels::W;
+use super::simd::{LANES, Simd};
+use crate::model::LAYER_NORM_EPS;
+
+/// Neighbours per tile: one vector of lanes.
+pub const TILE: usize = LANES;
+
+/// A tile column: one feature of every neighbour in the tile.
+pub type Lanes = [f32; TILE];
+
+/// The columns of a feature-major tile.
+#[inline(always)]
+pub fn columns(x: &[f32]) -> &[Lanes] {
+    x.as_chunks::<TILE>().0
+}
+
+/// The columns of a feature-major tile, mutable.
+#[inline(always)]
+pub fn columns_mut(x: &mut [f32]) -> &mut [Lanes] {
+    x.as_chunks_mut::<TILE>().0
+}
+
+/// `out[o] += sum_k wt[k][o] x[k]` for the 64 output columns of a tile, with `wt` input-major
+/// `[k][64]` and `x` `[k][TILE]`; `OB` output columns are accumulated at once in registers.
+#[inline(always)]
+pub fn product<S: Simd, const OB: usize>(wt: &[f32], x: &[f32], k: usize, out: &mut [f32]) {
+    let xs = columns(x);
+    let outs = columns_mut(out);
+    for block in (0..W).step_by(OB) {
+        let mut acc: [S::V; OB] = std::array::from_fn(|o| S::load(&outs[block + o]));
+        for (kk, xk) in xs[..k].iter().enumerate() {
+            let xv = S::load(xk);
+            let w = &wt[kk * W + block..kk * W + block + OB];
+            for o in 0..OB {
+                acc[o] = S::mul_add(S::splat(w[o]), xv, acc[o]);
+            }
+        }
+        for o in 0..OB {
+            S::store(acc[o], &mut outs[block + o]);
+        }
+    }
+}
+
+/// LayerNorm over the 64 features of every lane, in place, biased variance.
+#[inline(always)]
+pub fn layer_norm<S: Simd>(x: &mut [f32], gamma: &[f32], beta: &[f32]) {
+    let cols = columns_mut(x);
+    let mut sum = S::splat(0.0);
+    for c in cols.iter().take(W) {
+        sum = S::add(sum, S::load(c));
+    }
+    let mean = S::mul(sum, S::splat(1.0 / W as f32));
+    let mut var = S::splat(0.0);
+    for c in cols.iter().take(W) {
+        let d = S::sub(S::load(c), mean);
+        var = S::mul_add(d, d, var);
+    }
+    let var = S::mul(var, S::splat(1.0 / W as f32));
+    let inv = S::div(S::splat(1.0), S::sqrt(S::add(var, S::splat(LAYER_NORM_EPS))));
+    for (c, col) in cols.iter_mut().take(W).enumerate() {
+        let normed = S::mul(S::sub(S::load(col), mean), inv);
+        S::store(S::mul_add(normed, S::splat(gamma[c]), S::splat(beta[c])), col);
+    }
+}
+
+/// `max(x, 0)` of every column, in place.
+#[inline(always)]
+pub fn relu<S: Simd>(x: &mut [f32]) {
+    let zero = S::splat(0.0);
+    for c in columns_mut(x) {
+        S::store(S::max(S::load(c), zero), c);
+    }
+}
+
+/// `exp(x)` of every lane: range reduction `x = n ln2 + r`, `|r| <= ln2 / 2`, a degree-7
+/// polynomial for `e^r` and the exponent set directly - within 2 ulp over [-87, 88]. Softmax
+/// arguments are <= 0; below -87 the result is clamped to ~1.6e-38 instead of a subnormal.
+#[inline(always)]
+pub fn exp<S: Simd>(x: S::V) -> S::V {
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let a = S::min(S::max(x, S::splat(-87.0)), S::splat(88.0));
+    let n = S::round(S::mul(a, S::splat(std::f32::consts::LOG2_E)));
+    let r = S::sub(S::sub(a, S::mul(n, S::splat(LN2_HI))), S::mul(n, S::splat(LN2_LO)));
+    let mut p = S::splat(1.987_569_1e-4);
+    for c in [1.398_199_9e-3, 8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 5.000_000_1e-1] {
+        p = S::mul_add(p, r, S::splat(c));
+    }
+    let e = S::add(S::add(S::mul(p, S::mul(r, r)), r), S::splat(1.0));
+    S::mul(e, S::pow2(n))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::simd::Scalar;
+    use super::*;
+
+    #[test]
+    fn exp_is_within_two_ulp() {
+        let mut worst = 0.0f64;
+        let mut x = -87.0f32;
+        while x < 88.0 {
+            let args: Lanes = std::array::from_fn(|i| x + i as f32 * 0.000_37);
+            let got = exp::<Scalar>(args);
+            for (a, g) in args.iter().zip(got) {
+                let want = f64::from(*a).exp();
+                worst = worst.max((f64::from(g) - want).abs() / (f64::from(f32::EPSILON) * want));
+            }
+            x += 0.0371;
+        }
+        assert!(worst <= 2.0, "worst error {worst} ulp");
+    }
+
+    #[test]
+    fn product_and_layer_norm_agree_with_row_formulas() {
+        let k = 5;
+        let wt: Vec<f32> = (0..k * W).map(|i| ((i * 29 % 13) as f32 - 6.0) / 7.0).collect();
+        let x: Vec<f32> = (0..k * TILE).map(|i| ((i * 17 % 11) as f32 - 5.0) / 3.0).collect();
+        let mut out = vec![0.5f32; W * TILE];
+        product::<Scalar, 4>(&wt, &x, k, &mut out);
+        for o in 0..W {
+            for r in 0..TILE {
+                let want: f32 = 0.5 + (0..k).map(|kk| wt[kk * W + o] * x[kk * TILE + r]).sum::<f32>();
+                assert!((out[o * TILE + r] - want).abs() < 1e-4);
+            }
+        }
+        let gamma: Vec<f32> = (0..W).map(|c| 1.0 + c as f32 / 64.0).collect();
+        let beta: Vec<f32> = (0..W).map(|c| c as f32 / 128.0).collect();
+        let mut normed = out.clone();
+        layer_norm::<Scalar>(&mut normed, &gamma, &beta);
+        for r in 0..TILE {
+            let col: Vec<f64> = (0..W).map(|c| f64::from(out[c * TILE + r])).collect();
+            let mean = col.iter().sum::<f64>() / 64.0;
+            let var = col.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / 64.0;
+            for c in 0..W {
+                let want = (col[c] - mean) / (var + 1e-5).sqrt() * f64::from(gamma[c]) + f64::from(beta[c]);
+                assert!((f64::from(normed[c * TILE + r]) - want).abs() < 1e-4);
+            }
+        }
+    }
+}
