@@ -32,7 +32,9 @@ impl FromStr for Device {
             "reference" => Ok(Self::Reference),
             "gpu" => Ok(Self::Gpu),
             "auto" => Ok(Self::Auto),
-            _ => Err(format!("unknown device `{s}` (expected cpu, reference, gpu or auto)")),
+            _ => Err(format!(
+                "unknown device `{s}` (expected cpu, reference, gpu or auto)"
+            )),
         }
     }
 }

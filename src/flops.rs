@@ -95,7 +95,12 @@ mod tests {
         assert_eq!(m.per_anchor, 4096 + 16384 + 32768 + 2 * (4096 + 64 * 30));
         assert_eq!(m.per_mode_iteration, 4160 + 24576 + 4160);
         assert_eq!(m.per_mode_start, 128 * 64 + 24576 + 4160);
-        let work = Work { scenes: 1, neighbours: 5300, mode_iterations: 30, anchors: 60 };
+        let work = Work {
+            scenes: 1,
+            neighbours: 5300,
+            mode_iterations: 30,
+            anchors: 60,
+        };
         let mflops = work.flops(&config, 6) as f64 / 1e6;
         assert!((275.0..285.0).contains(&mflops), "{mflops}");
     }

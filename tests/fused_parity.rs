@@ -38,12 +38,35 @@ fn fused_matches_the_official_outputs_and_the_reference() {
             ] {
                 let (shape, want) = expected.f32(name);
                 let what = format!("{case} {} {name}", isa.name());
-                assert_close(&format!("{what} vs official"), got, &want, &shape, ATOL, RTOL);
-                assert_close(&format!("{what} vs reference"), got, reference, &shape, ATOL, RTOL);
-                eprintln!("{what}: max |err| {:.2e} vs official, {:.2e} vs reference", max_abs_err(got, &want), max_abs_err(got, reference));
+                assert_close(
+                    &format!("{what} vs official"),
+                    got,
+                    &want,
+                    &shape,
+                    ATOL,
+                    RTOL,
+                );
+                assert_close(
+                    &format!("{what} vs reference"),
+                    got,
+                    reference,
+                    &shape,
+                    ATOL,
+                    RTOL,
+                );
+                eprintln!(
+                    "{what}: max |err| {:.2e} vs official, {:.2e} vs reference",
+                    max_abs_err(got, &want),
+                    max_abs_err(got, reference)
+                );
             }
             let shape = expected.file.shape("edges").unwrap().to_vec();
-            assert_exact(&format!("{case} {} edges", isa.name()), &out.edges, &expected.i32("edges"), &shape);
+            assert_exact(
+                &format!("{case} {} edges", isa.name()),
+                &out.edges,
+                &expected.i32("edges"),
+                &shape,
+            );
         }
     }
 }
@@ -58,8 +81,27 @@ fn fused_adaptive_decisions_match_the_reference() {
         let reference = refine(&mut CpuBackend::new(w.clone()), &config, &batch, &policy).unwrap();
         let out = refine(&mut FusedCpuBackend::new(w), &config, &batch, &policy).unwrap();
         assert_eq!(out.iterations, reference.iterations, "{case}");
-        assert_exact(&format!("{case} edges"), &out.edges, &reference.edges, &[out.edges.len()]);
-        assert_close(&format!("{case} traj"), &out.traj, &reference.traj, &[out.traj.len()], ATOL, RTOL);
-        assert_close(&format!("{case} scores"), &out.scores, &reference.scores, &[out.scores.len()], ATOL, RTOL);
+        assert_exact(
+            &format!("{case} edges"),
+            &out.edges,
+            &reference.edges,
+            &[out.edges.len()],
+        );
+        assert_close(
+            &format!("{case} traj"),
+            &out.traj,
+            &reference.traj,
+            &[out.traj.len()],
+            ATOL,
+            RTOL,
+        );
+        assert_close(
+            &format!("{case} scores"),
+            &out.scores,
+            &reference.scores,
+            &[out.scores.len()],
+            ATOL,
+            RTOL,
+        );
     }
 }

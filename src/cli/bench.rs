@@ -38,16 +38,23 @@ pub struct BenchArgs {
 fn spread(values: &mut [f64]) -> (f64, f64, f64) {
     values.sort_by(f64::total_cmp);
     let n = values.len();
-    let median = if n % 2 == 1 { values[n / 2] } else { (values[n / 2 - 1] + values[n / 2]) / 2.0 };
+    let median = if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        (values[n / 2 - 1] + values[n / 2]) / 2.0
+    };
     (median, values[0], values[n - 1])
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
     let weights = Weights::load(&args.engine.weights)?;
     let file = read_batch(&args.scenes)?;
-    file.check_model(&weights.config).map_err(|p| p.in_file(&args.scenes.display().to_string()))?;
+    file.check_model(&weights.config)
+        .map_err(|p| p.in_file(&args.scenes.display().to_string()))?;
     if file.scenes() == 0 || args.repeat == 0 {
-        return Err(Error::Input("bench needs at least one scene and --repeat of at least 1".into()));
+        return Err(Error::Input(
+            "bench needs at least one scene and --repeat of at least 1".into(),
+        ));
     }
     let policy = args.policy.policy(weights.config.iterations);
     let config = weights.config.clone();
@@ -106,12 +113,30 @@ pub fn run(args: BenchArgs) -> Result<()> {
         println!("{report}");
     } else {
         println!("device        {device}: {adapter}");
-        println!("scenes        {} in batches of {size}, {} timed passes", file.scenes(), args.repeat);
+        println!(
+            "scenes        {} in batches of {size}, {} timed passes",
+            file.scenes(),
+            args.repeat
+        );
         println!("ms per batch  {ms:.3} median ({ms_min:.3} - {ms_max:.3})");
-        println!("scenes/s      {scenes_per_sec:.1} median ({:.1} - {:.1})", scenes / pass_max, scenes / pass_min);
-        println!("iterations    {mean_iterations:.2} per scene{}", if policy.fixed { " (fixed)" } else { "" });
-        println!("neighbours    {:.0} per scene", work.neighbours as f64 / scenes);
-        println!("model FLOPs   {:.1} MFLOPs per scene, {:.1} GFLOP/s", flops / scenes / 1e6, flops / pass / 1e9);
+        println!(
+            "scenes/s      {scenes_per_sec:.1} median ({:.1} - {:.1})",
+            scenes / pass_max,
+            scenes / pass_min
+        );
+        println!(
+            "iterations    {mean_iterations:.2} per scene{}",
+            if policy.fixed { " (fixed)" } else { "" }
+        );
+        println!(
+            "neighbours    {:.0} per scene",
+            work.neighbours as f64 / scenes
+        );
+        println!(
+            "model FLOPs   {:.1} MFLOPs per scene, {:.1} GFLOP/s",
+            flops / scenes / 1e6,
+            flops / pass / 1e9
+        );
     }
     Ok(())
 }

@@ -81,7 +81,10 @@ fn edge_hidden<S: Simd>(block: &FusedBlock, which: usize, fx: S::V, fy: S::V, ou
     let layer = &block.edge_first[which];
     for (c, col) in columns_mut(out).iter_mut().take(W).enumerate() {
         let (w0, w1, b) = (layer.weight[2 * c], layer.weight[2 * c + 1], layer.bias[c]);
-        S::store(S::mul_add(S::splat(w1), fy, S::mul_add(S::splat(w0), fx, S::splat(b))), col);
+        S::store(
+            S::mul_add(S::splat(w1), fy, S::mul_add(S::splat(w0), fx, S::splat(b))),
+            col,
+        );
     }
     let norm = &block.edge_norm[which];
     layer_norm::<S>(out, &norm.weight, &norm.bias);
@@ -105,7 +108,12 @@ fn encode_tile<S: Simd, const OB: usize>(
     embeddings: &mut [f32],
     scores: &mut [f32],
 ) {
-    let (mut vx, mut vy, mut px, mut py) = ([0.0f32; TILE], [0.0f32; TILE], [0.0f32; TILE], [0.0f32; TILE]);
+    let (mut vx, mut vy, mut px, mut py) = (
+        [0.0f32; TILE],
+        [0.0f32; TILE],
+        [0.0f32; TILE],
+        [0.0f32; TILE],
+    );
     features[2 * W * TILE..].fill(0.0);
     for (r, &j) in tile.iter().enumerate() {
         let j = j as usize;
@@ -113,7 +121,11 @@ fn encode_tile<S: Simd, const OB: usize>(
         let v = rotate(lanes.vectors[j], sin, cos);
         let d = rotate([p[0] - anchor[0], p[1] - anchor[1]], sin, cos);
         (vx[r], vy[r], px[r], py[r]) = (v[0], v[1], d[0], d[1]);
-        let cat = category(lanes.is_intersection[j], lanes.turn_direction[j], lanes.traffic_control[j]);
+        let cat = category(
+            lanes.is_intersection[j],
+            lanes.turn_direction[j],
+            lanes.traffic_control[j],
+        );
         features[(2 * W + cat) * TILE + r] = 1.0;
     }
     let (hidden, _) = features.split_at_mut(2 * W * TILE);
@@ -124,14 +136,18 @@ fn encode_tile<S: Simd, const OB: usize>(
     for (col, b) in columns_mut(z).iter_mut().zip(base) {
         S::store(S::splat(*b), col);
     }
-    product::<S, OB>(&block.edge_second, features, EDGE_INPUTS, z);
+    product::<S, OB>(&block.edge_second, features, z);
     layer_norm::<S>(z, &block.aggr_norm_in.weight, &block.aggr_norm_in.bias);
     relu::<S>(z);
-    for (col, b) in columns_mut(embeddings).iter_mut().zip(&block.aggr.bias) {
+    for (col, b) in columns_mut(embeddings).iter_mut().zip(&block.aggr_bias) {
         S::store(S::splat(*b), col);
     }
-    product::<S, OB>(&block.aggr.wt, z, W, embeddings);
-    layer_norm::<S>(embeddings, &block.aggr_norm_out.weight, &block.aggr_norm_out.bias);
+    product::<S, OB>(&block.aggr, z, embeddings);
+    layer_norm::<S>(
+        embeddings,
+        &block.aggr_norm_out.weight,
+        &block.aggr_norm_out.bias,
+    );
 
     let cols = columns(embeddings);
     let mut padding = [0.0f32; TILE];
@@ -188,7 +204,13 @@ pub fn attend<const FMA: bool, S: Simd, const OB: usize>(
     m: &mut [f32; W],
 ) {
     m.fill(0.0);
-    let Scratch { features, z, embeddings, scores, neighbours } = scratch;
+    let Scratch {
+        features,
+        z,
+        embeddings,
+        scores,
+        neighbours,
+    } = scratch;
     if neighbours.is_empty() {
         return;
     }

@@ -36,7 +36,12 @@ impl FusedCpuBackend {
             (Isa::Avx512, Isa::Avx512) => Isa::Avx512,
             _ => detected,
         };
-        Self { fused: FusedWeights::new(&weights), weights, isa: usable, states: Vec::new() }
+        Self {
+            fused: FusedWeights::new(&weights),
+            weights,
+            isa: usable,
+            states: Vec::new(),
+        }
     }
 
     pub fn isa(&self) -> Isa {
@@ -46,7 +51,11 @@ impl FusedCpuBackend {
 
 impl Backend for FusedCpuBackend {
     fn describe(&self) -> String {
-        format!("cpu fused ({}, {} threads)", self.isa.name(), rayon::current_num_threads())
+        format!(
+            "cpu fused ({}, {} threads)",
+            self.isa.name(),
+            rayon::current_num_threads()
+        )
     }
 
     fn start(&mut self, batch: &SceneBatch, max_iterations: usize) -> Result<Vec<f32>> {
@@ -66,7 +75,12 @@ impl Backend for FusedCpuBackend {
         Ok(scores)
     }
 
-    fn iterate(&mut self, batch: &SceneBatch, iteration: usize, active: &[u32]) -> Result<Vec<f32>> {
+    fn iterate(
+        &mut self,
+        batch: &SceneBatch,
+        iteration: usize,
+        active: &[u32],
+    ) -> Result<Vec<f32>> {
         let (fw, config, isa) = (&self.fused, &self.weights.config, self.isa);
         let mut selected: Vec<(usize, &mut FusedState)> = Vec::with_capacity(active.len());
         let mut wanted = active.iter().map(|&s| s as usize).peekable();
@@ -78,10 +92,9 @@ impl Backend for FusedCpuBackend {
         }
         let scores: Vec<Vec<f32>> = selected
             .into_par_iter()
-            .map_init(
-                Scratch::new,
-                |scratch, (s, state)| iterate_scene(isa, fw, config, batch, s, state, iteration, scratch),
-            )
+            .map_init(Scratch::new, |scratch, (s, state)| {
+                iterate_scene(isa, fw, config, batch, s, state, iteration, scratch)
+            })
             .collect();
         Ok(scores.concat())
     }

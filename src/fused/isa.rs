@@ -4,9 +4,9 @@
 
 use super::anchor::Scratch;
 use super::scene::{FusedState, iterate, start};
+use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx2, Avx512};
-use super::simd::Scalar;
 use super::weights::FusedWeights;
 use crate::model::ModelConfig;
 use crate::scene::SceneBatch;
@@ -26,7 +26,10 @@ impl Isa {
     pub fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
-            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl") && is_x86_feature_detected!("fma") {
+            if is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512vl")
+                && is_x86_feature_detected!("fma")
+            {
                 return Self::Avx512;
             }
             if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
@@ -52,7 +55,13 @@ macro_rules! entry_points {
     ($start:ident, $iterate:ident, $features:literal, $simd:ty, $ob:literal) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
-        fn $start(fw: &FusedWeights, c: &ModelConfig, b: &SceneBatch, s: usize, max: usize) -> (FusedState, Vec<f32>) {
+        fn $start(
+            fw: &FusedWeights,
+            c: &ModelConfig,
+            b: &SceneBatch,
+            s: usize,
+            max: usize,
+        ) -> (FusedState, Vec<f32>) {
             start::<true>(fw, c, b, s, max)
         }
 
@@ -75,11 +84,24 @@ macro_rules! entry_points {
 
 // The last argument is how many output columns a tile product keeps in registers: 16 columns of
 // 16 lanes fill 16 of AVX-512's 32 registers; AVX2 and SSE need 2 and 4 registers per column.
-entry_points!(start_avx512, iterate_avx512, "avx512f,avx512vl,avx2,fma", Avx512, 16);
+entry_points!(
+    start_avx512,
+    iterate_avx512,
+    "avx512f,avx512vl,avx2,fma",
+    Avx512,
+    16
+);
 entry_points!(start_avx2, iterate_avx2, "avx2,fma", Avx2, 8);
 
 /// Step 0 of scene `s` with the given instruction set.
-pub fn start_scene(isa: Isa, fw: &FusedWeights, c: &ModelConfig, b: &SceneBatch, s: usize, max: usize) -> (FusedState, Vec<f32>) {
+pub fn start_scene(
+    isa: Isa,
+    fw: &FusedWeights,
+    c: &ModelConfig,
+    b: &SceneBatch,
+    s: usize,
+    max: usize,
+) -> (FusedState, Vec<f32>) {
     match isa {
         // SAFETY: `Isa::detect` returned this variant only after checking the features.
         #[cfg(target_arch = "x86_64")]

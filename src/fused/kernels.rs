@@ -15,15 +15,127 @@ fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
     if FMA { a.mul_add(b, c) } else { a * b + c }
 }
 
-/// `y = b + x · Wt` for one vector, `Wt` input-major `[x.len()][y.len()]`.
+/// `y = b + x · Wt` for one vector, `Wt` input-major `[x.len()][y.len()]`. Outputs are taken 64 at
+/// a time into local accumulators the compiler keeps in registers, and consecutive inputs go to
+/// four independent partial sums: one chain of dependent multiply-adds per output would leave
+/// the FMA units waiting on their latency.
 #[inline(always)]
 pub fn matvec<const FMA: bool>(wt: &[f32], bias: &[f32], x: &[f32], y: &mut [f32]) {
     let out = y.len();
-    y.copy_from_slice(bias);
-    for (k, &xk) in x.iter().enumerate() {
-        let row = &wt[k * out..(k + 1) * out];
-        for (yo, &w) in y.iter_mut().zip(row) {
-            *yo = madd::<FMA>(xk, w, *yo);
+    let row = |k: usize, first: usize| -> &[f32; W] {
+        wt[k * out + first..k * out + first + W]
+            .try_into()
+            .unwrap_or(&[0.0; W])
+    };
+    let mut first = 0;
+    while first + W <= out {
+        let mut a0 = [0.0f32; W];
+        a0.copy_from_slice(&bias[first..first + W]);
+        let (mut a1, mut a2, mut a3) = ([0.0f32; W], [0.0f32; W], [0.0f32; W]);
+        let mut k = 0;
+        while k + 4 <= x.len() {
+            let (r0, r1, r2, r3) = (
+                row(k, first),
+                row(k + 1, first),
+                row(k + 2, first),
+                row(k + 3, first),
+            );
+            let (x0, x1, x2, x3) = (x[k], x[k + 1], x[k + 2], x[k + 3]);
+            for j in 0..W {
+                a0[j] = madd::<FMA>(x0, r0[j], a0[j]);
+                a1[j] = madd::<FMA>(x1, r1[j], a1[j]);
+                a2[j] = madd::<FMA>(x2, r2[j], a2[j]);
+                a3[j] = madd::<FMA>(x3, r3[j], a3[j]);
+            }
+            k += 4;
+        }
+        while k < x.len() {
+            let r = row(k, first);
+            for j in 0..W {
+                a0[j] = madd::<FMA>(x[k], r[j], a0[j]);
+            }
+            k += 1;
+        }
+        for j in 0..W {
+            y[first + j] = (a0[j] + a1[j]) + (a2[j] + a3[j]);
+        }
+        first += W;
+    }
+    if first < out {
+        let tail = &mut y[first..];
+        tail.copy_from_slice(&bias[first..]);
+        for (k, &xk) in x.iter().enumerate() {
+            let row = &wt[k * out + first..(k + 1) * out];
+            for (yo, &w) in tail.iter_mut().zip(row) {
+                *yo = madd::<FMA>(xk, w, *yo);
+            }
+        }
+    }
+}
+
+/// `y[r] = b + x[r] · Wt` for every row of row-major `x` `[rows][in]` into `y` `[rows][out]`.
+/// Rows go three at a time, so each weight row read from cache serves three products.
+#[inline(always)]
+pub fn matmul<const FMA: bool>(wt: &[f32], bias: &[f32], x: &[f32], y: &mut [f32]) {
+    let (inputs, outputs) = (wt.len() / bias.len().max(1), bias.len());
+    let rows = if inputs == 0 { 0 } else { x.len() / inputs };
+    let mut r = 0;
+    while r < rows {
+        let (xr, yr) = (&x[r * inputs..], &mut y[r * outputs..]);
+        match rows - r {
+            1 => rows_block::<FMA, 1>(wt, bias, xr, inputs, yr, outputs),
+            2 => rows_block::<FMA, 2>(wt, bias, xr, inputs, yr, outputs),
+            _ => rows_block::<FMA, 3>(wt, bias, xr, inputs, yr, outputs),
+        }
+        r += (rows - r).min(3);
+    }
+}
+
+/// `R` rows of `matmul`.
+#[inline(always)]
+fn rows_block<const FMA: bool, const R: usize>(
+    wt: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    inputs: usize,
+    y: &mut [f32],
+    outputs: usize,
+) {
+    let mut first = 0;
+    while first + W <= outputs {
+        let mut acc = [[0.0f32; W]; R];
+        for a in acc.iter_mut() {
+            a.copy_from_slice(&bias[first..first + W]);
+        }
+        for k in 0..inputs {
+            let row: &[f32; W] = wt[k * outputs + first..k * outputs + first + W]
+                .try_into()
+                .unwrap_or(&[0.0; W]);
+            for (i, a) in acc.iter_mut().enumerate() {
+                let xk = x[i * inputs + k];
+                for j in 0..W {
+                    a[j] = madd::<FMA>(xk, row[j], a[j]);
+                }
+            }
+        }
+        for (i, a) in acc.iter().enumerate() {
+            y[i * outputs + first..i * outputs + first + W].copy_from_slice(a);
+        }
+        first += W;
+    }
+    if first < outputs {
+        for i in 0..R {
+            let tail = &mut y[i * outputs + first..(i + 1) * outputs];
+            tail.copy_from_slice(&bias[first..]);
+            for k in 0..inputs {
+                let xk = x[i * inputs + k];
+                for (yo, &w) in tail
+                    .iter_mut()
+                    .zip(&wt[k * outputs + first..(k + 1) * outputs])
+                {
+                    *yo = madd::<FMA>(xk, w, *yo);
+                }
+            }
         }
     }
 }
@@ -61,7 +173,10 @@ pub fn sum_row(x: &[f32; W]) -> f32 {
 /// `a . b` of two 64-wide rows, as `LANES` interleaved partial sums.
 #[inline(always)]
 pub fn dot_row<const FMA: bool>(a: &[f32], b: &[f32]) -> f32 {
-    let (Ok(a), Ok(b)) = (<&[f32; W]>::try_from(&a[..W]), <&[f32; W]>::try_from(&b[..W])) else {
+    let (Ok(a), Ok(b)) = (
+        <&[f32; W]>::try_from(&a[..W]),
+        <&[f32; W]>::try_from(&b[..W]),
+    ) else {
         return 0.0;
     };
     let mut part = [0.0f32; LANES];
@@ -103,6 +218,29 @@ pub fn relu(x: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn matmul_rows_equal_matvec_rows() {
+        let (inputs, outputs) = (5, 70);
+        let wt: Vec<f32> = (0..inputs * outputs)
+            .map(|i| ((i * 31 % 17) as f32 - 8.0) / 9.0)
+            .collect();
+        let bias: Vec<f32> = (0..outputs).map(|o| o as f32 / 10.0).collect();
+        for rows in 1..=7 {
+            let x: Vec<f32> = (0..rows * inputs)
+                .map(|i| ((i * 7 % 5) as f32 - 2.0) / 3.0)
+                .collect();
+            let mut y = vec![0.0; rows * outputs];
+            matmul::<false>(&wt, &bias, &x, &mut y);
+            for r in 0..rows {
+                let mut want = vec![0.0; outputs];
+                matvec::<false>(&wt, &bias, &x[r * inputs..(r + 1) * inputs], &mut want);
+                for (a, b) in y[r * outputs..(r + 1) * outputs].iter().zip(&want) {
+                    assert!((a - b).abs() < 1e-5, "rows {rows}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn matvec_is_bias_plus_product() {

@@ -76,7 +76,8 @@ pub fn start<const FMA: bool>(
     let mut scores = Vec::with_capacity(k);
     for mode in 0..k {
         let xm = &mut x[mode * W..(mode + 1) * W];
-        fw.fc_encoder.apply::<FMA>(&embed[mode * d..(mode + 1) * d], xm);
+        fw.fc_encoder
+            .apply::<FMA>(&embed[mode * d..(mode + 1) * d], xm);
         let hm = &mut h[mode * W..(mode + 1) * W];
         gru::<FMA>(fw, xm, hm);
         scores.push(quality::<FMA>(fw, hm, fw.pos(0)));
@@ -92,7 +93,61 @@ pub fn start<const FMA: bool>(
     (state, scores)
 }
 
-/// Iteration `iteration` for scene `s`; returns the K new scores.
+/// Buffers of one iteration, `K` rows each.
+struct Rows {
+    xn: Vec<f32>,
+    q: Vec<f32>,
+    m: Vec<f32>,
+    gi: Vec<f32>,
+    gh: Vec<f32>,
+    own: Vec<f32>,
+    u: Vec<f32>,
+    hidden: Vec<f32>,
+    decoder_in: Vec<f32>,
+    loc: Vec<f32>,
+    scale: Vec<f32>,
+}
+
+impl Rows {
+    fn new(k: usize, per_segment: usize) -> Self {
+        let v = |n: usize| vec![0.0f32; k * n];
+        Self {
+            xn: v(W),
+            q: v(W),
+            m: v(W),
+            gi: v(3 * W),
+            gh: v(3 * W),
+            own: v(W),
+            u: v(W),
+            hidden: v(4 * W),
+            decoder_in: v(W),
+            loc: v(2 * per_segment),
+            scale: v(2 * per_segment),
+        }
+    }
+}
+
+/// `out[r] = LayerNorm(x[r])` for every 64-wide row.
+#[inline(always)]
+fn norm_rows(x: &[f32], out: &mut [f32], norm: &crate::model::LayerNorm) {
+    out.copy_from_slice(x);
+    for row in out.chunks_exact_mut(W) {
+        layer_norm_row(row, &norm.weight, &norm.bias);
+    }
+}
+
+/// `out[r] = x[r] + pos` for every 64-wide row.
+#[inline(always)]
+fn add_pos(x: &[f32], pos: &[f32], out: &mut [f32]) {
+    for (o, xr) in out.chunks_exact_mut(W).zip(x.chunks_exact(W)) {
+        for c in 0..W {
+            o[c] = xr[c] + pos[c];
+        }
+    }
+}
+
+/// Iteration `iteration` for scene `s`; returns the K new scores. Retrieval and attention run
+/// per mode; every dense layer runs on all K modes at once, so its weights are read once.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub fn iterate<const FMA: bool, S: Simd, const OB: usize>(
@@ -105,80 +160,121 @@ pub fn iterate<const FMA: bool, S: Simd, const OB: usize>(
     scratch: &mut Scratch,
 ) -> Vec<f32> {
     let (k, t) = (batch.modes, batch.steps);
-    let (n, per_segment, heads) = (config.segments, config.steps_per_segment(), config.num_heads);
+    let (n, per_segment, heads) = (
+        config.segments,
+        config.steps_per_segment(),
+        config.num_heads,
+    );
     let pos = fw.pos(iteration + 1);
     let lanes = batch.lane_range(s);
     let lane_positions = &batch.lanes.positions[lanes.clone()];
     let (origin, heading) = (batch.agent_origin[s], batch.agent_heading[s]);
 
-    let mut offsets = vec![0.0f32; k * t * 2];
-    let mut scores = Vec::with_capacity(k);
+    // Anchors and radii come from the trajectories as they were at the iteration's start.
+    let scene_trajs: Vec<Vec<[f32; 2]>> = state
+        .traj
+        .chunks_exact(t * 2)
+        .map(|y| to_scene_frame(y, origin, heading))
+        .collect();
+    let radii: Vec<f32> = state
+        .traj
+        .chunks_exact(t * 2)
+        .map(|y| config.radius(iteration, path_length(y)))
+        .collect();
+
+    let mut rows = Rows::new(k, per_segment);
     let mut qk = vec![0.0f32; heads * W];
-    let (mut xn, mut q, mut m) = ([0.0f32; W], [0.0f32; W], [0.0f32; W]);
-    let (mut gi, mut gh, mut own, mut u, mut proj) = ([0.0f32; W], [0.0f32; W], [0.0f32; W], [0.0f32; W], [0.0f32; W]);
-    let mut hidden = [0.0f32; 4 * W];
-    let mut decoder_in = [0.0f32; W];
-    let mut loc = vec![0.0f32; 2 * per_segment];
-    let mut scale = vec![0.0f32; 2 * per_segment];
-    for mode in 0..k {
-        let mode_traj = &state.traj[mode * t * 2..(mode + 1) * t * 2];
-        let scene_traj = to_scene_frame(mode_traj, origin, heading);
-        let radius = config.radius(iteration, path_length(mode_traj));
-        let x = &mut state.x[mode * W..(mode + 1) * W];
-        for segment in 0..n {
-            let block = &fw.blocks[segment];
-            let anchor = anchor(&scene_traj, config, segment);
-            neighbours_into(lane_positions, anchor.position, radius, lanes.start, &mut scratch.neighbours);
+    let mut offsets = vec![0.0f32; k * t * 2];
+    let x = &mut state.x;
+    for (segment, block) in fw.blocks.iter().enumerate().take(n) {
+        norm_rows(x, &mut rows.xn, &block.norm1);
+        block.lin_q.apply_rows::<FMA>(&rows.xn, &mut rows.q);
+        for mode in 0..k {
+            let anchor = anchor(&scene_trajs[mode], config, segment);
+            neighbours_into(
+                lane_positions,
+                anchor.position,
+                radii[mode],
+                lanes.start,
+                &mut scratch.neighbours,
+            );
             state.edges[(iteration * n + segment) * k + mode] = scratch.neighbours.len() as i32;
+            fold_query(block, &rows.q[mode * W..(mode + 1) * W], heads, &mut qk);
+            let m: &mut [f32; W] = match (&mut rows.m[mode * W..(mode + 1) * W]).try_into() {
+                Ok(m) => m,
+                Err(_) => continue,
+            };
+            attend::<FMA, S, OB>(block, heads, anchor, origin, &batch.lanes, &qk, scratch, m);
+        }
 
-            xn.copy_from_slice(x);
-            layer_norm_row(&mut xn, &block.norm1.weight, &block.norm1.bias);
-            block.lin_q.apply::<FMA>(&xn, &mut q);
-            fold_query(block, &q, heads, &mut qk);
-            attend::<FMA, S, OB>(block, heads, anchor, origin, &batch.lanes, &qk, scratch, &mut m);
+        // Gated update, output projection, feed-forward.
+        block
+            .lin_ih
+            .apply_rows::<FMA>(&rows.m, &mut rows.gi[..k * W]);
+        block
+            .lin_hh
+            .apply_rows::<FMA>(&rows.xn, &mut rows.gh[..k * W]);
+        block.lin_self.apply_rows::<FMA>(&rows.xn, &mut rows.own);
+        for i in 0..k * W {
+            let m = rows.m[i];
+            rows.u[i] = m + sigmoid(rows.gi[i] + rows.gh[i]) * (rows.own[i] - m);
+        }
+        block.out_proj.apply_rows::<FMA>(&rows.u, &mut rows.own);
+        for (xi, p) in x.iter_mut().zip(&rows.own) {
+            *xi += p;
+        }
+        norm_rows(x, &mut rows.xn, &block.norm2);
+        block.ff_in.apply_rows::<FMA>(&rows.xn, &mut rows.hidden);
+        relu(&mut rows.hidden);
+        block.ff_out.apply_rows::<FMA>(&rows.hidden, &mut rows.own);
+        for (xi, p) in x.iter_mut().zip(&rows.own) {
+            *xi += p;
+        }
 
-            // Gated update, output projection, feed-forward.
-            block.lin_ih.apply::<FMA>(&m, &mut gi);
-            block.lin_hh.apply::<FMA>(&xn, &mut gh);
-            block.lin_self.apply::<FMA>(&xn, &mut own);
-            for c in 0..W {
-                u[c] = m[c] + sigmoid(gi[c] + gh[c]) * (own[c] - m[c]);
-            }
-            block.out_proj.apply::<FMA>(&u, &mut proj);
-            for c in 0..W {
-                x[c] += proj[c];
-            }
-            xn.copy_from_slice(x);
-            layer_norm_row(&mut xn, &block.norm2.weight, &block.norm2.bias);
-            block.ff_in.apply::<FMA>(&xn, &mut hidden);
-            relu(&mut hidden);
-            block.ff_out.apply::<FMA>(&hidden, &mut proj);
-            for c in 0..W {
-                x[c] += proj[c];
-                decoder_in[c] = x[c] + pos[c];
-            }
-
-            // This segment's offsets and scales.
-            fw.offset_loc.apply::<FMA>(&decoder_in, &mut loc);
-            fw.offset_scale.apply::<FMA>(&decoder_in, &mut scale);
+        // This segment's offsets and scales, from x + pos_embed[i + 1].
+        add_pos(x, pos, &mut rows.decoder_in);
+        let hidden = &mut rows.hidden[..k * W];
+        fw.offset_loc
+            .apply_rows::<FMA>(&rows.decoder_in, hidden, &mut rows.loc);
+        fw.offset_scale
+            .apply_rows::<FMA>(&rows.decoder_in, hidden, &mut rows.scale);
+        let width = 2 * per_segment;
+        for mode in 0..k {
             let first = (mode * t + segment * per_segment) * 2;
-            offsets[first..first + loc.len()].copy_from_slice(&loc);
-            for (out, sc) in state.scale[first..first + scale.len()].iter_mut().zip(&scale) {
+            offsets[first..first + width]
+                .copy_from_slice(&rows.loc[mode * width..(mode + 1) * width]);
+            let scales = &rows.scale[mode * width..(mode + 1) * width];
+            for (out, sc) in state.scale[first..first + width].iter_mut().zip(scales) {
                 *out = elu(*sc) + 1.0 + MIN_SCALE as f32;
             }
         }
-        for c in 0..W {
-            decoder_in[c] = x[c] + pos[c];
-        }
-        let mut logit = [0.0f32; 1];
-        fw.logit.apply::<FMA>(&decoder_in, &mut logit);
-        state.pi[mode] = logit[0];
-        let hm = &mut state.h[mode * W..(mode + 1) * W];
-        gru::<FMA>(fw, x, hm);
-        scores.push(quality::<FMA>(fw, hm, pos));
     }
+
+    // Logits, then the score GRU and head.
+    add_pos(x, pos, &mut rows.decoder_in);
+    let hidden = &mut rows.hidden[..k * W];
+    fw.logit
+        .apply_rows::<FMA>(&rows.decoder_in, hidden, &mut state.pi);
+    fw.gru_input.apply_rows::<FMA>(x, &mut rows.gi);
+    fw.gru_hidden.apply_rows::<FMA>(&state.h, &mut rows.gh);
+    for (mode, h) in state.h.chunks_exact_mut(W).enumerate() {
+        let (gi, gh) = (
+            &rows.gi[mode * 3 * W..(mode + 1) * 3 * W],
+            &rows.gh[mode * 3 * W..(mode + 1) * 3 * W],
+        );
+        for j in 0..W {
+            let r = sigmoid(gi[j] + gh[j]);
+            let z = sigmoid(gi[W + j] + gh[W + j]);
+            let nn = (gi[2 * W + j] + r * gh[2 * W + j]).tanh();
+            h[j] = (1.0 - z) * nn + z * h[j];
+        }
+    }
+    add_pos(&state.h, pos, &mut rows.decoder_in);
+    let mut out = vec![0.0f32; k];
+    fw.score_head
+        .apply_rows::<FMA>(&rows.decoder_in, hidden, &mut out);
     for (y, dy) in state.traj.iter_mut().zip(&offsets) {
         *y += dy;
     }
-    scores
+    out.iter().map(|v| (v.tanh() + 1.0) / 2.0).collect()
 }

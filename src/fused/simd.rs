@@ -77,7 +77,11 @@ impl Simd for Scalar {
     }
     #[inline(always)]
     fn mul_add(a: Self::V, b: Self::V, c: Self::V) -> Self::V {
-        if cfg!(target_arch = "aarch64") { lanewise!(a, b, c => a.mul_add(b, c)) } else { lanewise!(a, b, c => a * b + c) }
+        if cfg!(target_arch = "aarch64") {
+            lanewise!(a, b, c => a.mul_add(b, c))
+        } else {
+            lanewise!(a, b, c => a * b + c)
+        }
     }
     #[inline(always)]
     fn max(a: Self::V, b: Self::V) -> Self::V {
@@ -217,7 +221,12 @@ mod x86 {
         }
         #[inline(always)]
         fn load(x: &[f32; LANES]) -> Pair {
-            unsafe { (_mm256_loadu_ps(x.as_ptr()), _mm256_loadu_ps(x.as_ptr().add(8))) }
+            unsafe {
+                (
+                    _mm256_loadu_ps(x.as_ptr()),
+                    _mm256_loadu_ps(x.as_ptr().add(8)),
+                )
+            }
         }
         #[inline(always)]
         fn store(v: Pair, out: &mut [f32; LANES]) {
@@ -240,7 +249,12 @@ mod x86 {
         }
         #[inline(always)]
         fn mul_add(a: Pair, b: Pair, c: Pair) -> Pair {
-            unsafe { (_mm256_fmadd_ps(a.0, b.0, c.0), _mm256_fmadd_ps(a.1, b.1, c.1)) }
+            unsafe {
+                (
+                    _mm256_fmadd_ps(a.0, b.0, c.0),
+                    _mm256_fmadd_ps(a.1, b.1, c.1),
+                )
+            }
         }
         #[inline(always)]
         fn max(a: Pair, b: Pair) -> Pair {

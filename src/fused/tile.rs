@@ -25,19 +25,47 @@ pub fn columns_mut(x: &mut [f32]) -> &mut [Lanes] {
     x.as_chunks_mut::<TILE>().0
 }
 
-/// `out[o] += sum_k wt[k][o] x[k]` for the 64 output columns of a tile, with `wt` input-major
-/// `[k][64]` and `x` `[k][TILE]`; `OB` output columns are accumulated at once in registers.
+/// Output columns per group of a `Blocked` weight matrix.
+pub const GROUP: usize = 16;
+
+/// An input-major `[k][64]` weight matrix re-laid as `[64 / GROUP][k][GROUP]`, so the weights a
+/// tile product reads for one group of outputs are one contiguous stream.
+#[derive(Debug, Clone)]
+pub struct Blocked {
+    pub inputs: usize,
+    pub data: Vec<f32>,
+}
+
+impl Blocked {
+    pub fn new(wt: &[f32], inputs: usize) -> Self {
+        let mut data = vec![0.0; inputs * W];
+        for k in 0..inputs {
+            for o in 0..W {
+                data[(o / GROUP) * inputs * GROUP + k * GROUP + o % GROUP] = wt[k * W + o];
+            }
+        }
+        Self { inputs, data }
+    }
+}
+
+/// `out[o] += sum_k w[k][o] x[k]` for the 64 output columns of a tile, with `x` `[k][TILE]`;
+/// `OB` output columns (dividing `GROUP`) are accumulated at once in registers.
 #[inline(always)]
-pub fn product<S: Simd, const OB: usize>(wt: &[f32], x: &[f32], k: usize, out: &mut [f32]) {
+pub fn product<S: Simd, const OB: usize>(w: &Blocked, x: &[f32], out: &mut [f32]) {
+    let k = w.inputs;
     let xs = columns(x);
     let outs = columns_mut(out);
     for block in (0..W).step_by(OB) {
-        let mut acc: [S::V; OB] = std::array::from_fn(|o| S::load(&outs[block + o]));
-        for (kk, xk) in xs[..k].iter().enumerate() {
+        let group = &w.data[(block / GROUP) * k * GROUP..(block / GROUP + 1) * k * GROUP];
+        let offset = block % GROUP;
+        let mut acc = [S::splat(0.0); OB];
+        for o in 0..OB {
+            acc[o] = S::load(&outs[block + o]);
+        }
+        for (xk, wk) in xs[..k].iter().zip(group.chunks_exact(GROUP)) {
             let xv = S::load(xk);
-            let w = &wt[kk * W + block..kk * W + block + OB];
             for o in 0..OB {
-                acc[o] = S::mul_add(S::splat(w[o]), xv, acc[o]);
+                acc[o] = S::mul_add(S::splat(wk[offset + o]), xv, acc[o]);
             }
         }
         for o in 0..OB {
@@ -61,10 +89,16 @@ pub fn layer_norm<S: Simd>(x: &mut [f32], gamma: &[f32], beta: &[f32]) {
         var = S::mul_add(d, d, var);
     }
     let var = S::mul(var, S::splat(1.0 / W as f32));
-    let inv = S::div(S::splat(1.0), S::sqrt(S::add(var, S::splat(LAYER_NORM_EPS))));
+    let inv = S::div(
+        S::splat(1.0),
+        S::sqrt(S::add(var, S::splat(LAYER_NORM_EPS))),
+    );
     for (c, col) in cols.iter_mut().take(W).enumerate() {
         let normed = S::mul(S::sub(S::load(col), mean), inv);
-        S::store(S::mul_add(normed, S::splat(gamma[c]), S::splat(beta[c])), col);
+        S::store(
+            S::mul_add(normed, S::splat(gamma[c]), S::splat(beta[c])),
+            col,
+        );
     }
 }
 
@@ -86,9 +120,18 @@ pub fn exp<S: Simd>(x: S::V) -> S::V {
     const LN2_LO: f32 = -2.121_944_4e-4;
     let a = S::min(S::max(x, S::splat(-87.0)), S::splat(88.0));
     let n = S::round(S::mul(a, S::splat(std::f32::consts::LOG2_E)));
-    let r = S::sub(S::sub(a, S::mul(n, S::splat(LN2_HI))), S::mul(n, S::splat(LN2_LO)));
+    let r = S::sub(
+        S::sub(a, S::mul(n, S::splat(LN2_HI))),
+        S::mul(n, S::splat(LN2_LO)),
+    );
     let mut p = S::splat(1.987_569_1e-4);
-    for c in [1.398_199_9e-3, 8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 5.000_000_1e-1] {
+    for c in [
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        5.000_000_1e-1,
+    ] {
         p = S::mul_add(p, r, S::splat(c));
     }
     let e = S::add(S::add(S::mul(p, S::mul(r, r)), r), S::splat(1.0));
@@ -119,13 +162,20 @@ mod tests {
     #[test]
     fn product_and_layer_norm_agree_with_row_formulas() {
         let k = 5;
-        let wt: Vec<f32> = (0..k * W).map(|i| ((i * 29 % 13) as f32 - 6.0) / 7.0).collect();
-        let x: Vec<f32> = (0..k * TILE).map(|i| ((i * 17 % 11) as f32 - 5.0) / 3.0).collect();
+        let wt: Vec<f32> = (0..k * W)
+            .map(|i| ((i * 29 % 13) as f32 - 6.0) / 7.0)
+            .collect();
+        let x: Vec<f32> = (0..k * TILE)
+            .map(|i| ((i * 17 % 11) as f32 - 5.0) / 3.0)
+            .collect();
         let mut out = vec![0.5f32; W * TILE];
-        product::<Scalar, 4>(&wt, &x, k, &mut out);
+        product::<Scalar, 4>(&Blocked::new(&wt, k), &x, &mut out);
         for o in 0..W {
             for r in 0..TILE {
-                let want: f32 = 0.5 + (0..k).map(|kk| wt[kk * W + o] * x[kk * TILE + r]).sum::<f32>();
+                let want: f32 = 0.5
+                    + (0..k)
+                        .map(|kk| wt[kk * W + o] * x[kk * TILE + r])
+                        .sum::<f32>();
                 assert!((out[o * TILE + r] - want).abs() < 1e-4);
             }
         }
@@ -138,7 +188,8 @@ mod tests {
             let mean = col.iter().sum::<f64>() / 64.0;
             let var = col.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / 64.0;
             for c in 0..W {
-                let want = (col[c] - mean) / (var + 1e-5).sqrt() * f64::from(gamma[c]) + f64::from(beta[c]);
+                let want = (col[c] - mean) / (var + 1e-5).sqrt() * f64::from(gamma[c])
+                    + f64::from(beta[c]);
                 assert!((f64::from(normed[c * TILE + r]) - want).abs() < 1e-4);
             }
         }

@@ -3,7 +3,8 @@
 //! layers stacked into one 128 x 64 product, the biases that are constant per anchor summed, and
 //! the three categorical embeddings pre-added into one 12-row table.
 
-use super::kernels::{W, layer_norm_row, matvec, relu};
+use super::kernels::{W, layer_norm_row, matmul, matvec, relu};
+use super::tile::Blocked;
 use crate::model::{HIDDEN, LayerNorm, Linear, Mlp, SegmentBlock, Weights};
 
 /// A linear layer with its weight transposed to `[inputs][outputs]`.
@@ -21,12 +22,21 @@ impl Dense {
                 wt[i * l.outputs + o] = l.weight[o * l.inputs + i];
             }
         }
-        Self { wt, bias: l.bias.clone() }
+        Self {
+            wt,
+            bias: l.bias.clone(),
+        }
     }
 
     #[inline(always)]
     pub fn apply<const FMA: bool>(&self, x: &[f32], y: &mut [f32]) {
         matvec::<FMA>(&self.wt, &self.bias, x, y);
+    }
+
+    /// The layer on every row of row-major `x`.
+    #[inline(always)]
+    pub fn apply_rows<const FMA: bool>(&self, x: &[f32], y: &mut [f32]) {
+        matmul::<FMA>(&self.wt, &self.bias, x, y);
     }
 }
 
@@ -40,7 +50,11 @@ pub struct DenseMlp {
 
 impl DenseMlp {
     pub fn new(m: &Mlp) -> Self {
-        Self { first: Dense::new(&m.first), norm: m.norm.clone(), second: Dense::new(&m.second) }
+        Self {
+            first: Dense::new(&m.first),
+            norm: m.norm.clone(),
+            second: Dense::new(&m.second),
+        }
     }
 
     #[inline(always)]
@@ -50,6 +64,17 @@ impl DenseMlp {
         layer_norm_row(&mut hidden, &self.norm.weight, &self.norm.bias);
         relu(&mut hidden);
         self.second.apply::<FMA>(&hidden, y);
+    }
+
+    /// The MLP on every row of row-major `x`; `hidden` holds `rows x 64` scratch.
+    #[inline(always)]
+    pub fn apply_rows<const FMA: bool>(&self, x: &[f32], hidden: &mut [f32], y: &mut [f32]) {
+        self.first.apply_rows::<FMA>(x, hidden);
+        for row in hidden.chunks_exact_mut(W) {
+            layer_norm_row(row, &self.norm.weight, &self.norm.bias);
+            relu(row);
+        }
+        self.second.apply_rows::<FMA>(hidden, y);
     }
 }
 
@@ -69,16 +94,16 @@ pub struct FusedBlock {
     /// point-minus-anchor MLPs.
     pub edge_first: [Linear; 2],
     pub edge_norm: [LayerNorm; 2],
-    /// Input-major `[140][64]`: rows 0..64 the lane-vector MLP's second layer, 64..128 the point
-    /// MLP's, 128..140 the sums of the three categorical embeddings indexed by `category`.
-    pub edge_second: Vec<f32>,
+    /// `[140][64]`: rows 0..64 the lane-vector MLP's second layer, 64..128 the point MLP's,
+    /// 128..140 the sums of the three categorical embeddings indexed by `category`.
+    pub edge_second: Blocked,
     /// Sum of the two second-layer biases.
     pub edge_bias: Vec<f32>,
     /// The origin-minus-anchor MLP, evaluated once per anchor.
     pub origin_mlp: DenseMlp,
     pub aggr_norm_in: LayerNorm,
-    /// `[64][64]` input-major.
-    pub aggr: Dense,
+    pub aggr: Blocked,
+    pub aggr_bias: Vec<f32>,
     pub aggr_norm_out: LayerNorm,
     pub norm1: LayerNorm,
     pub lin_q: Dense,
@@ -101,7 +126,13 @@ impl FusedBlock {
         let (s0, s1) = (Dense::new(&m0.second), Dense::new(&m1.second));
         let mut edge_second = s0.wt.clone();
         edge_second.extend_from_slice(&s1.wt);
-        let edge_bias = m0.second.bias.iter().zip(&m1.second.bias).map(|(a, b)| a + b).collect();
+        let edge_bias = m0
+            .second
+            .bias
+            .iter()
+            .zip(&m1.second.bias)
+            .map(|(a, b)| a + b)
+            .collect();
         let mut categorical = vec![0.0; CATEGORIES * HIDDEN];
         for i in 0..2u8 {
             for t in 0..3u8 {
@@ -119,11 +150,12 @@ impl FusedBlock {
         Self {
             edge_first: [m0.first.clone(), m1.first.clone()],
             edge_norm: [m0.norm.clone(), m1.norm.clone()],
-            edge_second,
+            edge_second: Blocked::new(&edge_second, 2 * HIDDEN + CATEGORIES),
             edge_bias,
             origin_mlp: DenseMlp::new(m2),
             aggr_norm_in: b.aggr_norm_in.clone(),
-            aggr: Dense::new(&b.aggr_linear),
+            aggr: Blocked::new(&Dense::new(&b.aggr_linear).wt, HIDDEN),
+            aggr_bias: b.aggr_linear.bias.clone(),
             aggr_norm_out: b.aggr_norm_out.clone(),
             norm1: b.norm1.clone(),
             lin_q: Dense::new(&b.lin_q),
