@@ -3,15 +3,20 @@
 //!
 //! Layers, bottom up: [`tensor_file`] (safetensors I/O), [`model`] (configuration and weights),
 //! [`scene`] (scene batches and outputs), [`cpu`] (the reference path), [`schedule`] (adaptive
-//! refinement over any backend), [`metrics`] (accuracy).
+//! refinement over any backend), [`metrics`] (accuracy), [`flops`] (compute spent).
+//! Beside them: [`data`] (synthetic scenes and the built-in backbone), [`demo`] (the demo's
+//! runs, table and pictures), [`rng`] (a value-stable random generator).
 
 pub mod cpu;
+pub mod data;
+pub mod demo;
 pub mod engine;
 pub mod error;
 pub mod flops;
 pub mod fused;
 pub mod metrics;
 pub mod model;
+pub mod rng;
 pub mod scene;
 pub mod schedule;
 pub mod tensor_file;

@@ -1,9 +1,12 @@
 //! Subcommands of the `smartrefine` binary; each lives in its own file.
 
 mod bench;
+mod demo;
 mod eval;
 mod info;
+mod init_weights;
 mod refine;
+mod synth;
 
 use std::path::PathBuf;
 
@@ -25,6 +28,12 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the whole system on synthetic scenes: table and pictures (start here).
+    Demo(demo::DemoArgs),
+    /// Generate a synthetic scene batch with the built-in backbone's proposals.
+    Synth(synth::SynthArgs),
+    /// Write fresh, untrained weights initialised as the official code initialises them.
+    InitWeights(init_weights::InitWeightsArgs),
     /// Print a weight file's configuration and parameter count.
     Info(info::InfoArgs),
     /// Refine the proposals of a scene batch.
@@ -41,6 +50,9 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Refine(a) => refine::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Demo(a) => demo::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::InitWeights(a) => init_weights::run(a),
     }
 }
 

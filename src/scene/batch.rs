@@ -72,6 +72,9 @@ pub struct SceneBatch {
     pub gt_valid: Option<Vec<u8>>,
     /// Optional `[S, K]` backbone mode probabilities.
     pub prob: Option<Vec<f32>>,
+    /// Optional `[S, H, 2]` the agent's observed past, agent frame, the last step now (for
+    /// drawing and for re-running a backbone; refinement does not read it).
+    pub history: Option<Vec<f32>>,
     /// Free-form key/value metadata carried through files (scenario ids, provenance).
     pub metadata: BTreeMap<String, String>,
 }
@@ -107,6 +110,12 @@ impl SceneBatch {
     pub fn embed_of(&self, s: usize) -> &[f32] {
         let n = self.modes * self.embed_dim;
         &self.embed[s * n..(s + 1) * n]
+    }
+
+    /// H, the history steps per scene, when the batch has a history.
+    pub fn history_steps(&self) -> Option<usize> {
+        let history = self.history.as_ref()?;
+        Some(history.len() / (2 * self.scenes()).max(1))
     }
 
     /// Checks every size and value; the first problem found names its tensor.
@@ -189,6 +198,11 @@ impl SceneBatch {
         }
         if let Some(prob) = &self.prob {
             sized("prob", prob.len(), s * k, format!("[{s}, {k}]"))?;
+        }
+        if let Some(history) = &self.history {
+            let h = self.history_steps().unwrap_or(0);
+            sized("history", history.len(), s * h * 2, format!("[{s}, H, 2]"))?;
+            finite("history", history)?;
         }
 
         self.validate_offsets()?;
@@ -315,6 +329,9 @@ impl SceneBatch {
                 .collect()
         });
         out.prob = self.prob.as_deref().map(|p| pick(p, k));
+        if let (Some(history), Some(h)) = (&self.history, self.history_steps()) {
+            out.history = Some(pick(history, h * 2));
+        }
         out.metadata = self.metadata.clone();
         out
     }

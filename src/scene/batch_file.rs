@@ -80,6 +80,21 @@ pub fn batch_from_file(file: &TensorFile) -> Result<SceneBatch, FileError> {
     };
     let gt = optional_f32("gt", &[s, t, 2])?;
     let prob = optional_f32("prob", &[s, k])?;
+    let history = match file.contains("history") {
+        false => None,
+        true => {
+            let tensor = file.f32("history")?;
+            match tensor.shape.as_slice() {
+                &[hs, _, 2] if hs == s => Some(tensor.data),
+                other => {
+                    return Err(err(TensorProblem::new(
+                        "history",
+                        format!("shape {other:?}, expected [{s}, H, 2]"),
+                    )));
+                }
+            }
+        }
+    };
     let gt_valid = match file.contains("gt_valid") {
         false => None,
         true => Some(shaped(file.u8("gt_valid")?, &[s, t], "gt_valid").map_err(err)?),
@@ -98,6 +113,7 @@ pub fn batch_from_file(file: &TensorFile) -> Result<SceneBatch, FileError> {
         gt,
         gt_valid,
         prob,
+        history,
         metadata: file
             .metadata()
             .iter()
@@ -141,6 +157,9 @@ pub fn batch_writer(batch: &SceneBatch) -> TensorWriter {
     }
     if let Some(prob) = &batch.prob {
         w.f32("prob", &[s, k], prob);
+    }
+    if let (Some(history), Some(h)) = (&batch.history, batch.history_steps()) {
+        w.f32("history", &[s, h, 2], history);
     }
     for (key, value) in &batch.metadata {
         w.metadata(key, value.clone());

@@ -1,0 +1,112 @@
+//! `smartrefine demo`: the whole system on synthetic scenes in one command: backbone proposals,
+//! fixed and adaptive refinement, accuracy, compute, speed, and pictures.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+use smartrefine::Result;
+use smartrefine::data::synth::SynthConfig;
+use smartrefine::demo::{DemoOptions, Provenance, render_table, run as run_demo};
+use smartrefine::engine::Device;
+
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Horizon preset: argo1 (2 s history, 3 s future) or av2 (5 s, 6 s).
+    #[arg(long, default_value_t = SynthConfig::ARGO1)]
+    config: SynthConfig,
+    /// Synthetic scenes to generate and refine.
+    #[arg(long, default_value_t = 1000)]
+    scenes: usize,
+    /// Seed of the scene set.
+    #[arg(long, default_value_t = 2024)]
+    seed: u64,
+    /// Weight file (default: weights/<config>-synth.safetensors when present, else
+    /// weights/<config>-untrained.safetensors).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Compute path: cpu, gpu or auto.
+    #[arg(long, default_value_t = Device::Auto)]
+    device: Device,
+    /// Adaptive-refinement thresholds, one table row each (comma-separated); the first is the
+    /// one drawn in the scene pictures.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![0.5, 0.3, 0.7])]
+    threshold: Vec<f32>,
+    /// Folder for the pictures.
+    #[arg(long, default_value = "smartrefine-demo")]
+    out: PathBuf,
+    /// Scene pictures to draw.
+    #[arg(long, default_value_t = 4)]
+    pictures: usize,
+}
+
+/// `weights/<name>` under the working directory, else under the source checkout.
+fn shipped(name: &str) -> Option<PathBuf> {
+    [Path::new("weights"), &Path::new(env!("CARGO_MANIFEST_DIR")).join("weights")]
+        .iter()
+        .map(|dir| dir.join(name))
+        .find(|p| p.is_file())
+}
+
+fn default_weights(config: SynthConfig) -> PathBuf {
+    shipped(&format!("{config}-synth.safetensors"))
+        .or_else(|| shipped(&format!("{config}-untrained.safetensors")))
+        .unwrap_or_else(|| PathBuf::from(format!("weights/{config}-untrained.safetensors")))
+}
+
+pub fn run(args: DemoArgs) -> Result<()> {
+    let weights = args.weights.clone().unwrap_or_else(|| default_weights(args.config));
+    let options = DemoOptions {
+        config: args.config,
+        scenes: args.scenes,
+        seed: args.seed,
+        weights: weights.clone(),
+        device: args.device,
+        thresholds: args.threshold.clone(),
+        out_dir: args.out.clone(),
+        pictures: args.pictures,
+        progress: std::io::stderr().is_terminal(),
+    };
+    let provenance = smartrefine::demo::provenance(&weights)?;
+    println!(
+        "smartrefine demo: {} synthetic {} scenes (seed {}), weights {}",
+        args.scenes,
+        args.config,
+        args.seed,
+        weights.display()
+    );
+    match provenance {
+        Provenance::Untrained => println!(
+            "\nNOTE: these weights are UNTRAINED (initialised as the official code initialises \
+             the model, never trained).\nRefinement with them does not improve accuracy, and \
+             their quality scores carry no information:\nthe table shows the machinery \
+             (schedules, iteration counts, compute, speed), not the method's benefit.\n\
+             Trained weights go in weights/{}-synth.safetensors; the demo uses them when present.\n",
+            args.config
+        ),
+        Provenance::Unknown => println!(
+            "\nNOTE: {} does not say whether it was trained (no `trained` metadata); read the \
+             numbers accordingly.\n",
+            weights.display()
+        ),
+        Provenance::Trained => {}
+    }
+    let report = run_demo(&options)?;
+    println!("device: {}", report.device);
+    println!(
+        "scene generation (maps, driving, backbone): {:.0} scenes/s\n",
+        report.synth_scenes_per_second
+    );
+    print!("{}", render_table(&report.rows));
+    println!(
+        "\nminADE/minFDE in metres over the best of {} modes; MR: minFDE > 2 m; brier-minFDE adds \
+         (1 - p_best)^2.\nMFLOPs per scene counted from the real neighbour and iteration counts \
+         (smartrefine::flops); scenes/s measured on this run.",
+        smartrefine::data::backbone::MODES
+    );
+    println!("\npictures:");
+    for p in &report.pictures {
+        println!("  {}", p.display());
+    }
+    Ok(())
+}

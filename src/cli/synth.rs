@@ -1,0 +1,52 @@
+//! `smartrefine synth`: a synthetic scene batch (maps, driven histories and futures, the
+//! built-in backbone's proposals, features and probabilities), written atomically.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::Args;
+use smartrefine::Result;
+use smartrefine::data::synth::SynthConfig;
+use smartrefine::data::synthetic_set;
+use smartrefine::scene::write_batch;
+
+#[derive(Args)]
+pub struct SynthArgs {
+    /// Horizon preset: argo1 (2 s history, 3 s future) or av2 (5 s, 6 s).
+    #[arg(long, default_value_t = SynthConfig::ARGO1)]
+    config: SynthConfig,
+    /// Number of scenes.
+    #[arg(long)]
+    scenes: usize,
+    /// Seed of the set: the same seed gives the same scenes on every platform.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output scene batch (safetensors); written only when the run succeeds.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(args: SynthArgs) -> Result<()> {
+    let started = Instant::now();
+    let mut set = synthetic_set(args.config, args.scenes, args.seed);
+    let seconds = started.elapsed().as_secs_f64();
+    set.batch
+        .metadata
+        .insert("seed".into(), args.seed.to_string());
+    write_batch(&set.batch, &args.out)?;
+    let c = args.config;
+    println!(
+        "{} scenes ({c}: H = {}, T = {}, K = {}, D = {}), {:.0} lane points per scene, \
+         generated in {:.2} s ({:.0} scenes/s) -> {}",
+        set.batch.scenes(),
+        c.history_steps,
+        c.future_steps,
+        set.batch.modes,
+        set.batch.embed_dim,
+        set.batch.lanes.len() as f64 / set.batch.scenes().max(1) as f64,
+        seconds,
+        set.batch.scenes() as f64 / seconds.max(1e-9),
+        args.out.display()
+    );
+    Ok(())
+}

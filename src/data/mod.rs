@@ -1,0 +1,80 @@
+//! Data sources: synthetic driving scenes (`synth`) and the built-in backbone that turns an
+//! agent's history into the proposals and features refinement consumes (`backbone`), and the
+//! assembly of both into a scene batch.
+
+pub mod backbone;
+pub mod synth;
+
+use rayon::prelude::*;
+
+use crate::scene::SceneBatch;
+use backbone::{FEATURES, MODES, Proposals, propose};
+use synth::{SynthConfig, SynthScene, generate_scenes};
+
+/// A synthetic scene batch with what each scene is about.
+pub struct SynthSet {
+    pub config: SynthConfig,
+    pub batch: SceneBatch,
+    pub scenes: Vec<SynthScene>,
+}
+
+/// Scenes `0..count` of the set drawn with `seed`, with the backbone's proposals, features and
+/// probabilities, the history and the ground truth (every future step valid).
+pub fn synthetic_set(config: SynthConfig, count: usize, seed: u64) -> SynthSet {
+    let scenes = generate_scenes(config, count, seed);
+    let batch = scene_batch(config, &scenes);
+    SynthSet {
+        config,
+        batch,
+        scenes,
+    }
+}
+
+/// The backbone run on a history stored as f32 (so that running it again on a batch's `history`
+/// reproduces the batch's proposals exactly).
+pub fn propose_f32(history: &[f32], future_steps: usize) -> Proposals {
+    let h: Vec<[f64; 2]> = history
+        .chunks_exact(2)
+        .map(|p| [f64::from(p[0]), f64::from(p[1])])
+        .collect();
+    propose(&h, None, future_steps)
+}
+
+/// Assembles generated scenes into a batch.
+pub fn scene_batch(config: SynthConfig, scenes: &[SynthScene]) -> SceneBatch {
+    let (h, t) = (config.history_steps, config.future_steps);
+    let mut batch = SceneBatch::empty(MODES, t, FEATURES);
+    let histories: Vec<Vec<f32>> = scenes
+        .iter()
+        .map(|s| s.history.iter().flat_map(|p| [p[0] as f32, p[1] as f32]).collect())
+        .collect();
+    let proposals: Vec<Proposals> = histories
+        .par_iter()
+        .map(|hist| propose_f32(hist, t))
+        .collect();
+    let mut gt = Vec::with_capacity(scenes.len() * t * 2);
+    let mut prob = Vec::with_capacity(scenes.len() * MODES);
+    for (scene, p) in scenes.iter().zip(&proposals) {
+        batch.traj.extend_from_slice(&p.traj);
+        batch.embed.extend_from_slice(&p.embed);
+        prob.extend_from_slice(&p.prob);
+        batch
+            .agent_origin
+            .push([scene.origin[0] as f32, scene.origin[1] as f32]);
+        batch.agent_heading.push(scene.heading as f32);
+        let all = 0..scene.lanes.len();
+        batch.lanes.extend_from(&scene.lanes, all);
+        batch.lane_offsets.push(batch.lanes.len());
+        gt.extend(scene.future.iter().flat_map(|p| [p[0] as f32, p[1] as f32]));
+    }
+    batch.gt_valid = Some(vec![1; scenes.len() * t]);
+    batch.gt = Some(gt);
+    batch.prob = Some(prob);
+    batch.history = Some(histories.concat());
+    let _ = h;
+    batch
+        .metadata
+        .insert("source".into(), "smartrefine synth".into());
+    batch.metadata.insert("config".into(), config.name.into());
+    batch
+}

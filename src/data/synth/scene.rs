@@ -1,0 +1,318 @@
+//! One synthetic scene: a map, a route through it (with an optional lane change and a stop at a
+//! traffic control), a driver, and the result in the frames the scene batch uses.
+//!
+//! The route starts on a lane of a road, or on an approach lane of an intersection and leaves it
+//! through one of that lane's connectors. The present (the last history step) is placed about
+//! 150-260 m along a road, or from 60 m before to 25 m past the stop line of an intersection; a
+//! driver who will stop there starts close enough to reach it within the window. A lane change
+//! starts only after the present, so the history runs on a lane (within `MAX_DRIFT` of its
+//! centre); it is kept only when it ends 10 m before a stop line. The driver is simulated twice
+//! with the same disturbances when it changes lanes: once on the lane it starts on (to find the
+//! present), once on the path with the lane change.
+
+use glam::DVec2;
+
+use super::driver::{DT, Noise, Sample, SpeedPlan, StopPlan, Style, drive, safe_speed};
+use super::geometry::{Path, rotate};
+use super::map::{Chain, Map, MapKind, Turn, build, chain_points};
+use crate::rng::StableRng;
+use crate::scene::LanePoints;
+
+/// Lane points farther than this from the agent are dropped (metres).
+pub const LANE_RADIUS: f64 = 150.0;
+
+/// What the agent does in a scene, for captions and statistics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Behaviour {
+    /// The turn it takes at an intersection during the future (None on roads, straight through,
+    /// or when the turn lies beyond the horizon).
+    pub turn: Turn,
+    /// It changes lanes during the future.
+    pub lane_change: bool,
+    /// It stands at a stop line at some step.
+    pub stops: bool,
+}
+
+/// A generated scene, before the backbone.
+#[derive(Debug, Clone)]
+pub struct SynthScene {
+    pub kind: MapKind,
+    pub behaviour: Behaviour,
+    /// `[H]` positions in the agent frame; the last is the origin.
+    pub history: Vec<[f64; 2]>,
+    /// `[T]` positions in the agent frame.
+    pub future: Vec<[f64; 2]>,
+    /// Agent position and heading now, scene frame.
+    pub origin: [f64; 2],
+    pub heading: f64,
+    /// Lane points within `LANE_RADIUS` of the agent, scene frame.
+    pub lanes: LanePoints,
+}
+
+/// The lanes a route runs on.
+struct Route {
+    path: Path,
+    /// Stop line station, when the route's approach is controlled.
+    stop_line: Option<f64>,
+    /// Station of the point where the route leaves its approach (the stop line) on any map.
+    approach_end: Option<f64>,
+    turn: Turn,
+    /// Length of the connector through the intersection.
+    connector: f64,
+}
+
+impl Route {
+    /// The route's turn if the agent is on its connector at some step of `future`.
+    fn turn_during(&self, future: &[Sample], offset: f64) -> Turn {
+        let Some(end) = self.approach_end else {
+            return Turn::None;
+        };
+        let (from, to) = (end + offset, end + offset + self.connector);
+        let on = future.iter().any(|s| s.station >= from && s.station <= to);
+        if on { self.turn } else { Turn::None }
+    }
+}
+
+fn route(map: &Map, chain: &Chain, exit: Option<usize>) -> Route {
+    let mut points = chain_points(&map.lanes, &chain.segments);
+    let approach = super::geometry::polyline_length(&points);
+    let mut turn = Turn::None;
+    let mut connector = 0.0;
+    if let Some(e) = exit.and_then(|e| chain.exits.get(e)) {
+        turn = e.turn;
+        connector = super::geometry::polyline_length(&map.lanes[e.connector].dense);
+        points.extend_from_slice(&map.lanes[e.connector].dense[1..]);
+        points.extend_from_slice(&chain_points(&map.lanes, &e.outgoing)[1..]);
+    }
+    let is_intersection = chain.approach;
+    Route {
+        path: Path::new(&points),
+        stop_line: (is_intersection && chain.controlled).then_some(approach),
+        approach_end: is_intersection.then_some(approach),
+        turn,
+        connector,
+    }
+}
+
+fn pick_exit(rng: &mut StableRng, chain: &Chain) -> Option<usize> {
+    if chain.exits.is_empty() {
+        return None;
+    }
+    let weights: Vec<(usize, f64)> = chain
+        .exits
+        .iter()
+        .enumerate()
+        .map(|(i, e)| (i, if e.turn == Turn::None { 0.4 } else { 0.3 }))
+        .collect();
+    Some(rng.weighted(&weights))
+}
+
+fn style(rng: &mut StableRng) -> Style {
+    Style {
+        a_max: rng.uniform(1.2, 3.0),
+        b_comfort: rng.uniform(1.5, 3.0),
+        a_lateral: rng.uniform(2.0, 3.5),
+        gain: rng.uniform(0.8, 1.8),
+        jerk: rng.uniform(4.0, 8.0),
+        accel_noise: rng.uniform(0.05, 0.35),
+        drift: rng.uniform(0.03, 0.2),
+        drift_length: rng.uniform(15.0, 35.0),
+    }
+}
+
+/// Desired speeds over `duration` seconds: a cruise speed, random changes (about one every
+/// 12 s) and, sometimes, a hard brake to near standstill and back.
+fn speed_plan(rng: &mut StableRng, limit: f64, duration: f64) -> SpeedPlan {
+    let mut changes = vec![(0.0, limit * rng.uniform(0.7, 1.05))];
+    let mut t = 0.0;
+    loop {
+        t += rng.uniform(2.0, 22.0);
+        if t >= duration {
+            break;
+        }
+        changes.push((t, limit * rng.uniform(0.3, 1.1)));
+    }
+    if rng.chance(0.08) {
+        let at = rng.uniform(0.0, duration);
+        let back = at + rng.uniform(1.0, 4.0);
+        let resume = changes.iter().rev().find(|c| c.0 <= back).map_or(limit, |c| c.1);
+        changes.retain(|c| c.0 < at || c.0 > back);
+        changes.push((at, rng.uniform(0.0, 3.0)));
+        changes.push((back, resume));
+        changes.sort_by(|x, y| x.0.total_cmp(&y.0));
+    }
+    SpeedPlan { changes }
+}
+
+fn kind_is_road(kind: MapKind) -> bool {
+    matches!(kind, MapKind::StraightRoad | MapKind::CurvedRoad)
+}
+
+/// Scene `index` of the set drawn with `seed`, with `history` + `future` steps.
+pub fn generate(seed: u64, index: u64, history: usize, future: usize) -> SynthScene {
+    let mut rng = StableRng::new(seed, index);
+    let kind = rng.weighted(&[
+        (MapKind::StraightRoad, 0.2),
+        (MapKind::CurvedRoad, 0.25),
+        (MapKind::FourWay, 0.35),
+        (MapKind::TJunction, 0.2),
+    ]);
+    let map = build(kind, &mut rng);
+    let steps = history + future;
+    let present = history - 1;
+
+    // On a road any lane; at an intersection an approach.
+    let starts: Vec<usize> = (0..map.chains.len())
+        .filter(|&c| map.chains[c].approach || kind_is_road(kind))
+        .collect();
+    let chain = &map.chains[starts[rng.below(starts.len())]];
+    let exit = pick_exit(&mut rng, chain);
+    let base = route(&map, chain, exit);
+    // A lane change target: a neighbour and the exit it takes.
+    let neighbour = match (chain.left, chain.right) {
+        (Some(l), Some(r)) => Some(if rng.chance(0.5) { l } else { r }),
+        (l, r) => l.or(r),
+    }
+    .filter(|_| rng.chance(0.3));
+    let changed = neighbour.map(|n| {
+        let target = &map.chains[n];
+        route(&map, target, pick_exit(&mut rng, target))
+    });
+
+    let style = style(&mut rng);
+    let plan = speed_plan(&mut rng, map.speed_limit, steps as f64 * DT);
+    let dwell = rng.weighted(&[(0, 0.45), (1, 0.25), (2, 0.3)]);
+    let dwell = match dwell {
+        0 => Some(rng.uniform(0.5, 3.0)),
+        1 => Some(rng.uniform(3.0, 12.0)),
+        _ => None,
+    };
+    let stop_at = |r: &Route| {
+        r.stop_line
+            .zip(dwell)
+            .map(|(station, dwell)| StopPlan { station, dwell })
+    };
+    let v0 = if rng.chance(0.05) {
+        0.0
+    } else {
+        plan.changes[0].1 * rng.uniform(0.85, 1.05)
+    };
+    let window = steps as f64 * DT;
+    let start = match (base.approach_end, base.stop_line, dwell) {
+        // A driver who will stop starts close enough to its stop line to reach it in the window.
+        (_, Some(line), Some(_)) => line - rng.uniform(2.0, (0.8 * v0 * window).max(10.0)),
+        (Some(end), ..) => end - rng.uniform(-25.0, 60.0) - v0 * present as f64 * DT,
+        (None, ..) => rng.uniform(150.0, 260.0) - v0 * present as f64 * DT,
+    }
+    .max(1.0);
+    let noise = Noise {
+        accel: (0..steps).map(|_| rng.normal()).collect(),
+        lateral: (0..steps).map(|_| rng.normal()).collect(),
+    };
+    let lead = rng.uniform(0.3, 2.5);
+    let duration = rng.uniform(3.0, 5.0);
+    let (psi, shift) = (
+        rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
+        DVec2::new(rng.uniform(-100.0, 100.0), rng.uniform(-100.0, 100.0)),
+    );
+
+    let first_stop = stop_at(&base).map(|p| p.station).filter(|&line| line > start);
+    let v0 = v0.min(safe_speed(&base.path, start, &style, first_stop));
+    let mut samples = drive(
+        &base.path,
+        start,
+        v0,
+        steps,
+        &style,
+        &plan,
+        stop_at(&base),
+        &noise,
+    );
+    let mut turn = base.turn_during(&samples[present..], 0.0);
+    let mut lane_change = false;
+    if let Some(target) = &changed {
+        let now = samples[present];
+        let begin = now.station + now.speed.max(3.0) * lead + 2.0;
+        let length = (now.speed * duration).max(25.0);
+        let fits = base
+            .approach_end
+            .is_none_or(|end| begin + length <= end - 10.0)
+            && begin + length + 20.0 < base.path.length();
+        if fits {
+            let path = base.path.lane_change(&target.path, begin, length);
+            let stop = target.stop_line.map(|line| {
+                let offset = target.path.length() - line;
+                path.length() - offset
+            });
+            let plan_b = stop.zip(dwell).map(|(station, dwell)| StopPlan { station, dwell });
+            let again = drive(&path, start, v0, steps, &style, &plan, plan_b, &noise);
+            if again[present].station < begin - 1.0 {
+                // Stations on the new path are offset from the target's by a constant.
+                let offset = path.length() - target.path.length();
+                turn = target.turn_during(&again[present..], offset);
+                samples = again;
+                lane_change = true;
+            }
+        }
+    }
+    let stops = samples.iter().any(|s| s.stopped);
+    assemble(
+        &map,
+        &samples,
+        present,
+        psi,
+        shift,
+        Behaviour {
+            turn,
+            lane_change,
+            stops,
+        },
+    )
+}
+
+/// Frames and lanes: the agent frame from the present sample, the scene frame a random rigid
+/// motion of the map's.
+fn assemble(
+    map: &Map,
+    samples: &[Sample],
+    present: usize,
+    psi: f64,
+    shift: DVec2,
+    behaviour: Behaviour,
+) -> SynthScene {
+    let now = samples[present];
+    let to_agent = |p: DVec2| {
+        let q = rotate(p - now.position, -now.heading);
+        [q.x, q.y]
+    };
+    let to_scene = |p: DVec2| rotate(p, psi) + shift;
+    let origin = to_scene(now.position);
+    let mut lanes = LanePoints::default();
+    for lane in &map.lanes {
+        for w in lane.points.windows(2) {
+            if w[0].distance(now.position) > LANE_RADIUS {
+                continue;
+            }
+            let (p, q) = (to_scene(w[0]), to_scene(w[1]));
+            lanes.positions.push([p.x as f32, p.y as f32]);
+            lanes
+                .vectors
+                .push([(q.x - p.x) as f32, (q.y - p.y) as f32]);
+            lanes.is_intersection.push(u8::from(lane.is_intersection));
+            lanes.turn_direction.push(lane.turn as u8);
+            lanes.traffic_control.push(u8::from(lane.traffic_control));
+        }
+    }
+    SynthScene {
+        kind: map.kind,
+        behaviour,
+        history: samples[..=present].iter().map(|s| to_agent(s.position)).collect(),
+        future: samples[present + 1..]
+            .iter()
+            .map(|s| to_agent(s.position))
+            .collect(),
+        origin: [origin.x, origin.y],
+        heading: super::geometry::wrap_angle(now.heading + psi),
+        lanes,
+    }
+}

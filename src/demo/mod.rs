@@ -1,0 +1,253 @@
+//! The demo: a synthetic scene set through the built-in backbone and the engine under every
+//! schedule worth comparing (backbone alone, 1..I fixed iterations, adaptive refinement at
+//! several thresholds), scored, costed and drawn.
+//!
+//! `table` formats the results, `plots` draws the pictures; this file runs the experiment.
+
+mod plots;
+mod table;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::data::synth::SynthConfig;
+use crate::data::{SynthSet, propose_f32, synthetic_set};
+use crate::engine::{Device, Engine};
+use crate::error::{Error, Result};
+use crate::flops::Work;
+use crate::metrics::{Metrics, evaluate, probabilities, scene_errors};
+use crate::model::Weights;
+use crate::scene::RefineOutput;
+use crate::schedule::Policy;
+use crate::tensor_file::{FileError, TensorFile};
+
+pub use table::render_table;
+
+/// Scenes refined per engine call; the progress bar moves once per chunk.
+const CHUNK: usize = 128;
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    pub config: SynthConfig,
+    pub scenes: usize,
+    pub seed: u64,
+    pub weights: PathBuf,
+    pub device: Device,
+    /// Adaptive thresholds, one table row each; the first is drawn in the scene pictures.
+    pub thresholds: Vec<f32>,
+    pub out_dir: PathBuf,
+    /// Scene pictures to draw.
+    pub pictures: usize,
+    /// Show progress bars (on a terminal).
+    pub progress: bool,
+}
+
+/// Whether the weights were trained, from their `trained` metadata.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Provenance {
+    Trained,
+    Untrained,
+    Unknown,
+}
+
+/// Reads the `trained` metadata of a weight file.
+pub fn provenance(path: &Path) -> Result<Provenance> {
+    let file = TensorFile::open(path)?;
+    Ok(match file.metadata().get("trained").map(String::as_str) {
+        Some("true") => Provenance::Trained,
+        Some("false") => Provenance::Untrained,
+        _ => Provenance::Unknown,
+    })
+}
+
+/// One row of the table.
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub label: String,
+    pub metrics: Metrics,
+    pub mean_iterations: f64,
+    pub mflops: f64,
+    pub scenes_per_second: f64,
+}
+
+/// Everything the demo measured and wrote.
+#[derive(Debug, Clone)]
+pub struct DemoReport {
+    pub device: String,
+    pub provenance: Provenance,
+    pub rows: Vec<Row>,
+    pub pictures: Vec<PathBuf>,
+    /// Scenes per second of the generator (maps, driving and backbone together).
+    pub synth_scenes_per_second: f64,
+}
+
+fn bar(show: bool, len: u64, message: &str) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len);
+    if let Ok(style) =
+        ProgressStyle::with_template("{msg:>28} [{bar:32}] {pos}/{len} {elapsed_precise}")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(message.to_string());
+    bar
+}
+
+/// Refines `set` under `policy` in chunks, moving `progress`; returns the output and seconds.
+fn timed_refine(
+    engine: &mut Engine,
+    set: &SynthSet,
+    policy: &Policy,
+    progress: &ProgressBar,
+) -> Result<(RefineOutput, f64)> {
+    let s = set.batch.scenes();
+    let config = engine.config().clone();
+    let mut out = RefineOutput::new(0, set.batch.modes, set.batch.steps, config.segments, policy.max_iterations);
+    let all: Vec<usize> = (0..s).collect();
+    let mut seconds = 0.0;
+    for part in all.chunks(CHUNK) {
+        let chunk = set.batch.select(part);
+        let started = Instant::now();
+        let result = engine.refine(&chunk, policy)?;
+        seconds += started.elapsed().as_secs_f64();
+        out.append(result);
+        progress.inc(part.len() as u64);
+    }
+    Ok((out, seconds))
+}
+
+fn row(
+    label: String,
+    set: &SynthSet,
+    out: &RefineOutput,
+    engine: &Engine,
+    seconds: f64,
+) -> Result<Row> {
+    let metrics = evaluate(&set.batch, &out.traj, Some(&out.pi))?;
+    let s = out.scenes().max(1) as f64;
+    Ok(Row {
+        label,
+        metrics,
+        mean_iterations: out.iterations.iter().map(|&i| f64::from(i)).sum::<f64>() / s,
+        mflops: Work::of(out).flops(engine.config(), out.modes) as f64 / s / 1e6,
+        scenes_per_second: out.scenes() as f64 / seconds.max(1e-9),
+    })
+}
+
+/// Best-mode final displacement of every scene for trajectories `traj` (logits `pi`, or the
+/// batch's probabilities).
+fn scene_fdes(set: &SynthSet, traj: &[f32], pi: Option<&[f32]>) -> Vec<f32> {
+    let b = &set.batch;
+    let prob = probabilities(b, pi);
+    let per = b.modes * b.steps * 2;
+    (0..b.scenes())
+        .map(|s| {
+            scene_errors(b, s, &traj[s * per..(s + 1) * per], &prob[s * b.modes..])
+                .map_or(f32::NAN, |e| e.fde)
+        })
+        .collect()
+}
+
+/// Runs the demo.
+pub fn run(options: &DemoOptions) -> Result<DemoReport> {
+    if options.scenes == 0 {
+        return Err(Error::Input("--scenes must be at least 1".into()));
+    }
+    let provenance = provenance(&options.weights)?;
+    let weights = Weights::load(&options.weights)?;
+    let c = &weights.config;
+    if c.future_steps != options.config.future_steps {
+        return Err(Error::Input(format!(
+            "{}: the weights predict T = {} steps, but config {} has T = {}; pass --config {} or other weights",
+            options.weights.display(),
+            c.future_steps,
+            options.config,
+            options.config.future_steps,
+            if c.future_steps == 60 { "av2" } else { "argo1" }
+        )));
+    }
+    let iterations = c.iterations;
+    let mut engine = Engine::new(weights, options.device)?;
+
+    let started = Instant::now();
+    let generating = bar(options.progress, 1, "generating scenes");
+    let set = synthetic_set(options.config, options.scenes, options.seed);
+    generating.finish_and_clear();
+    let synth_seconds = started.elapsed().as_secs_f64();
+
+    // The backbone alone, timed on its own.
+    let h = set.batch.history_steps().unwrap_or(0);
+    let histories = set.batch.history.clone().unwrap_or_default();
+    let started = Instant::now();
+    for hist in histories.chunks_exact((2 * h).max(1)) {
+        std::hint::black_box(propose_f32(hist, set.batch.steps));
+    }
+    let backbone_seconds = started.elapsed().as_secs_f64();
+    let mut rows = vec![Row {
+        label: "backbone alone".into(),
+        metrics: evaluate(&set.batch, &set.batch.traj, None)?,
+        mean_iterations: 0.0,
+        mflops: 0.0,
+        scenes_per_second: set.batch.scenes() as f64 / backbone_seconds.max(1e-9),
+    }];
+
+    let runs = (iterations + options.thresholds.len()) as u64 * set.batch.scenes() as u64;
+    let progress = bar(options.progress, runs, "refining");
+    let mut fixed = Vec::with_capacity(iterations);
+    for n in 1..=iterations {
+        progress.set_message(format!("fixed, {n} iteration{}", if n > 1 { "s" } else { "" }));
+        let (out, seconds) = timed_refine(&mut engine, &set, &Policy::fixed(n), &progress)?;
+        rows.push(row(format!("fixed {n}"), &set, &out, &engine, seconds)?);
+        fixed.push(out);
+    }
+    let mut adaptive = Vec::with_capacity(options.thresholds.len());
+    for &threshold in &options.thresholds {
+        progress.set_message(format!("adaptive, threshold {threshold}"));
+        let policy = Policy::adaptive(threshold, iterations);
+        let (out, seconds) = timed_refine(&mut engine, &set, &policy, &progress)?;
+        rows.push(row(format!("adaptive {threshold}"), &set, &out, &engine, seconds)?);
+        adaptive.push((threshold, out));
+    }
+    progress.finish_and_clear();
+
+    // Per-iteration best-mode errors: the backbone, then fixed 1..I.
+    let mut fdes = vec![scene_fdes(&set, &set.batch.traj, None)];
+    fdes.extend(fixed.iter().map(|o| scene_fdes(&set, &o.traj, Some(&o.pi))));
+
+    std::fs::create_dir_all(&options.out_dir).map_err(|e| FileError::Write {
+        path: options.out_dir.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    let drawing = bar(options.progress, 1, "drawing");
+    let mut pictures = Vec::new();
+    let last_fixed = fixed.last().ok_or_else(|| Error::Input("the weights have I = 0".into()))?;
+    let shown = adaptive
+        .first()
+        .map(|(t, o)| (format!("adaptive {t}"), o))
+        .unwrap_or((format!("fixed {iterations}"), last_fixed));
+    for scene in plots::pick_scenes(&set, options.pictures) {
+        let path = options.out_dir.join(format!("scene-{scene:04}.svg"));
+        plots::scene(&path, &set, scene, &shown.0, shown.1)?;
+        pictures.push(path);
+    }
+    let path = options.out_dir.join("accuracy-vs-iterations.svg");
+    plots::accuracy_vs_iterations(&path, &rows, options.thresholds.len())?;
+    pictures.push(path);
+    let path = options.out_dir.join("quality-scores.svg");
+    plots::quality_scores(&path, last_fixed, &fdes)?;
+    pictures.push(path);
+    drawing.finish_and_clear();
+
+    Ok(DemoReport {
+        device: engine.describe(),
+        provenance,
+        rows,
+        pictures,
+        synth_scenes_per_second: set.batch.scenes() as f64 / synth_seconds.max(1e-9),
+    })
+}

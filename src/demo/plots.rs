@@ -1,0 +1,392 @@
+//! The demo's pictures (SVG, with plotters): scenes with their lanes, history, ground truth and
+//! proposals before and after refinement; minFDE against mean iterations for fixed and adaptive
+//! refinement (the paper's Fig. 4); the quality-score distribution per iteration and how many
+//! scenes each iteration improves or worsens (the paper's Fig. 5).
+
+use std::path::Path;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::Row;
+use crate::data::SynthSet;
+use crate::data::synth::{MapKind, Turn};
+use crate::error::Result;
+use crate::scene::RefineOutput;
+use crate::tensor_file::FileError;
+
+const LANE: RGBColor = RGBColor(190, 190, 190);
+const JUNCTION_LANE: RGBColor = RGBColor(235, 180, 120);
+const HISTORY: RGBColor = RGBColor(20, 20, 20);
+const TRUTH: RGBColor = RGBColor(30, 150, 60);
+const PROPOSAL: RGBColor = RGBColor(70, 110, 220);
+const REFINED: RGBColor = RGBColor(215, 40, 40);
+
+fn failed<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> crate::Error + '_ {
+    move |e| {
+        FileError::Write {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        }
+        .into()
+    }
+}
+
+/// Up to `count` scenes worth drawing: first an intersection turn, a T junction, a lane change
+/// and a stop, then the lowest indices.
+pub fn pick_scenes(set: &SynthSet, count: usize) -> Vec<usize> {
+    let wants: [&dyn Fn(usize) -> bool; 4] = [
+        &|s| set.scenes[s].kind == MapKind::FourWay && set.scenes[s].behaviour.turn != Turn::None,
+        &|s| set.scenes[s].kind == MapKind::TJunction,
+        &|s| set.scenes[s].behaviour.lane_change,
+        &|s| set.scenes[s].kind == MapKind::CurvedRoad,
+    ];
+    let mut picked = Vec::new();
+    for want in wants {
+        if picked.len() >= count {
+            break;
+        }
+        if let Some(s) = (0..set.scenes.len()).find(|&s| want(s) && !picked.contains(&s)) {
+            picked.push(s);
+        }
+    }
+    let mut s = 0;
+    while picked.len() < count.min(set.scenes.len()) {
+        if !picked.contains(&s) {
+            picked.push(s);
+        }
+        s += 1;
+    }
+    picked
+}
+
+fn pairs(flat: &[f32]) -> Vec<(f64, f64)> {
+    flat.chunks_exact(2)
+        .map(|p| (f64::from(p[0]), f64::from(p[1])))
+        .collect()
+}
+
+/// Lane polylines of scene `s` in its agent frame, each with its intersection flag.
+fn lane_lines(set: &SynthSet, s: usize) -> Vec<(bool, Vec<(f64, f64)>)> {
+    let b = &set.batch;
+    let [ox, oy] = b.agent_origin[s].map(f64::from);
+    let heading = f64::from(b.agent_heading[s]);
+    let (sin, cos) = (libm::sin(heading), libm::cos(heading));
+    let to_agent = |x: f64, y: f64| {
+        let (dx, dy) = (x - ox, y - oy);
+        (cos * dx + sin * dy, -sin * dx + cos * dy)
+    };
+    let mut lines: Vec<(bool, Vec<(f64, f64)>)> = Vec::new();
+    let mut end: Option<(f32, f32)> = None;
+    for j in b.lane_range(s) {
+        let [px, py] = b.lanes.positions[j];
+        let [vx, vy] = b.lanes.vectors[j];
+        let junction = b.lanes.is_intersection[j] == 1;
+        let continues = end.is_some_and(|(ex, ey)| (ex - px).abs() < 1e-3 && (ey - py).abs() < 1e-3)
+            && lines.last().is_some_and(|l| l.0 == junction);
+        if !continues {
+            lines.push((junction, vec![to_agent(f64::from(px), f64::from(py))]));
+        }
+        let (qx, qy) = (px + vx, py + vy);
+        if let Some(line) = lines.last_mut() {
+            line.1.push(to_agent(f64::from(qx), f64::from(qy)));
+        }
+        end = Some((qx, qy));
+    }
+    lines
+}
+
+/// Scene `s`: lanes, history, ground truth, the backbone's proposals and `refined`'s output.
+pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &RefineOutput) -> Result<()> {
+    let b = &set.batch;
+    let (k, t) = (b.modes, b.steps);
+    let h = b.history_steps().unwrap_or(0);
+    let history = b
+        .history
+        .as_deref()
+        .map(|v| pairs(&v[s * h * 2..(s + 1) * h * 2]))
+        .unwrap_or_default();
+    let truth = b.gt.as_deref().map(|g| pairs(&g[s * t * 2..(s + 1) * t * 2])).unwrap_or_default();
+    let proposals: Vec<Vec<(f64, f64)>> = pairs(b.traj_of(s)).chunks(t).map(<[_]>::to_vec).collect();
+    let per = k * t * 2;
+    let after: Vec<Vec<(f64, f64)>> = pairs(&refined.traj[s * per..(s + 1) * per])
+        .chunks(t)
+        .map(<[_]>::to_vec)
+        .collect();
+
+    // A square view around everything the agent did and was predicted to do.
+    let all = history.iter().chain(&truth).chain(proposals.iter().flatten()).chain(after.iter().flatten());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(x, y) in all {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    let span = (x1 - x0).max(y1 - y0).max(20.0) + 16.0;
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let (x0, x1, y0, y1) = (cx - span / 2.0, cx + span / 2.0, cy - span / 2.0, cy + span / 2.0);
+
+    let fail = failed(path);
+    let root = SVGBackend::new(path, (760, 820)).into_drawing_area();
+    root.fill(&WHITE).map_err(&fail)?;
+    let info = &set.scenes[s];
+    let what = match (info.behaviour.turn, info.behaviour.lane_change, info.behaviour.stops) {
+        (Turn::Left, ..) => "turns left",
+        (Turn::Right, ..) => "turns right",
+        (_, true, _) => "changes lanes",
+        (_, _, true) => "stops at a control",
+        _ => "drives on",
+    };
+    let caption = format!(
+        "scene {s}: {}, agent {what}; {label}, {} iteration{}",
+        info.kind.name(),
+        refined.iterations[s],
+        if refined.iterations[s] == 1 { "" } else { "s" }
+    );
+    let mut chart = ChartBuilder::on(&root)
+        .caption(caption, ("sans-serif", 17))
+        .margin(12)
+        .x_label_area_size(34)
+        .y_label_area_size(44)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(&fail)?;
+    chart
+        .configure_mesh()
+        .light_line_style(WHITE)
+        .x_desc("x along the agent's heading (m)")
+        .y_desc("y (m)")
+        .draw()
+        .map_err(&fail)?;
+    let inside = |&(x, y): &(f64, f64)| x >= x0 - 5.0 && x <= x1 + 5.0 && y >= y0 - 5.0 && y <= y1 + 5.0;
+    for (junction, line) in lane_lines(set, s) {
+        if !line.iter().any(inside) {
+            continue;
+        }
+        let color = if junction { JUNCTION_LANE } else { LANE };
+        chart
+            .draw_series(LineSeries::new(line, color.stroke_width(2)))
+            .map_err(&fail)?;
+    }
+    for (m, p) in proposals.iter().enumerate() {
+        let series = chart
+            .draw_series(LineSeries::new(
+                std::iter::once((0.0, 0.0)).chain(p.iter().copied()),
+                PROPOSAL.stroke_width(1),
+            ))
+            .map_err(&fail)?;
+        if m == 0 {
+            series
+                .label("backbone proposals")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], PROPOSAL.stroke_width(2)));
+        }
+    }
+    for (m, p) in after.iter().enumerate() {
+        let series = chart
+            .draw_series(LineSeries::new(
+                std::iter::once((0.0, 0.0)).chain(p.iter().copied()),
+                REFINED.stroke_width(2),
+            ))
+            .map_err(&fail)?;
+        if m == 0 {
+            series
+                .label("refined")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], REFINED.stroke_width(2)));
+        }
+    }
+    chart
+        .draw_series(LineSeries::new(
+            std::iter::once((0.0, 0.0)).chain(truth.iter().copied()),
+            TRUTH.stroke_width(3),
+        ))
+        .map_err(&fail)?
+        .label("ground truth")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], TRUTH.stroke_width(3)));
+    chart
+        .draw_series(LineSeries::new(history.iter().copied(), HISTORY.stroke_width(3)))
+        .map_err(&fail)?
+        .label("history")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], HISTORY.stroke_width(3)));
+    chart
+        .draw_series(std::iter::once(Circle::new((0.0, 0.0), 4, HISTORY.filled())))
+        .map_err(&fail)?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(&fail)?;
+    root.present().map_err(&fail)?;
+    Ok(())
+}
+
+/// minFDE against mean iterations: the backbone and fixed 1..I as a line, adaptive runs as
+/// points labelled with their threshold (`rows`: backbone, fixed runs, then `adaptive` rows).
+pub fn accuracy_vs_iterations(path: &Path, rows: &[Row], adaptive: usize) -> Result<()> {
+    let fail = failed(path);
+    let fixed = &rows[..rows.len() - adaptive];
+    let points = &rows[rows.len() - adaptive..];
+    let fde = |r: &Row| r.metrics.min_fde;
+    let lo = rows.iter().map(fde).fold(f64::INFINITY, f64::min);
+    let hi = rows.iter().map(fde).fold(f64::NEG_INFINITY, f64::max);
+    let pad = ((hi - lo) * 0.15).max(0.02);
+    let x_max = rows.iter().map(|r| r.mean_iterations).fold(1.0, f64::max) + 0.4;
+    let root = SVGBackend::new(path, (760, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(&fail)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("minFDE against mean iterations", ("sans-serif", 20))
+        .margin(14)
+        .x_label_area_size(40)
+        .y_label_area_size(56)
+        .build_cartesian_2d(-0.2..x_max, (lo - pad)..(hi + pad))
+        .map_err(&fail)?;
+    chart
+        .configure_mesh()
+        .x_desc("mean iterations per scene")
+        .y_desc("minFDE (m)")
+        .draw()
+        .map_err(&fail)?;
+    let line: Vec<(f64, f64)> = fixed.iter().map(|r| (r.mean_iterations, fde(r))).collect();
+    chart
+        .draw_series(LineSeries::new(line.clone(), PROPOSAL.stroke_width(2)))
+        .map_err(&fail)?
+        .label("backbone, then fixed 1..I iterations")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], PROPOSAL.stroke_width(2)));
+    chart
+        .draw_series(line.iter().map(|&p| Circle::new(p, 4, PROPOSAL.filled())))
+        .map_err(&fail)?;
+    chart
+        .draw_series(points.iter().map(|r| TriangleMarker::new((r.mean_iterations, fde(r)), 6, REFINED.filled())))
+        .map_err(&fail)?
+        .label("adaptive (threshold)")
+        .legend(|(x, y)| TriangleMarker::new((x + 9, y), 6, REFINED.filled()));
+    chart
+        .draw_series(points.iter().map(|r| {
+            let threshold = r.label.trim_start_matches("adaptive ").to_string();
+            Text::new(threshold, (r.mean_iterations + 0.06, fde(r)), ("sans-serif", 14))
+        }))
+        .map_err(&fail)?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(&fail)?;
+    root.present().map_err(&fail)?;
+    Ok(())
+}
+
+/// Left: the distribution of the per-mode quality score at each iteration of a fixed run.
+/// Right: the fraction of scenes whose best-mode FDE each iteration improves or worsens by more
+/// than 1 cm (`fdes[i]`: per-scene FDE after i iterations, 0 the backbone).
+pub fn quality_scores(path: &Path, fixed: &RefineOutput, fdes: &[Vec<f32>]) -> Result<()> {
+    let fail = failed(path);
+    let (k, i_max) = (fixed.modes, fixed.max_iterations);
+    let root = SVGBackend::new(path, (1100, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(&fail)?;
+    let panels = root.split_evenly((1, 2));
+    score_histograms(&panels[0], fixed, k, i_max).map_err(&fail)?;
+    improvements(&panels[1], fdes).map_err(&fail)?;
+    root.present().map_err(&fail)?;
+    Ok(())
+}
+
+type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
+type DrawResult = std::result::Result<(), DrawingAreaErrorKind<<SVGBackend<'static> as DrawingBackend>::ErrorType>>;
+
+fn score_histograms(area: &Area, fixed: &RefineOutput, k: usize, i_max: usize) -> DrawResult {
+    let per_scene = (i_max + 1) * k;
+    let of_iteration = |i: usize| -> Vec<f64> {
+        fixed
+            .scores
+            .chunks_exact(per_scene)
+            .flat_map(|s| s[i * k..(i + 1) * k].iter().map(|&q| f64::from(q)))
+            .filter(|q| q.is_finite())
+            .collect()
+    };
+    let all: Vec<Vec<f64>> = (0..=i_max).map(of_iteration).collect();
+    let lo = all.iter().flatten().copied().fold(f64::INFINITY, f64::min);
+    let hi = all.iter().flatten().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if lo.is_finite() && hi > lo { (lo, hi) } else { (0.0, 1.0) };
+    let bins = 24;
+    let width = (hi - lo) / bins as f64;
+    let histograms: Vec<Vec<(f64, f64)>> = all
+        .iter()
+        .map(|scores| {
+            let mut counts = vec![0usize; bins];
+            for &q in scores {
+                counts[(((q - lo) / width) as usize).min(bins - 1)] += 1;
+            }
+            let n = scores.len().max(1) as f64;
+            counts
+                .iter()
+                .enumerate()
+                .map(|(b, &c)| (lo + (b as f64 + 0.5) * width, c as f64 / n))
+                .collect()
+        })
+        .collect();
+    let top = histograms.iter().flatten().map(|p| p.1).fold(0.0, f64::max) * 1.1 + 1e-3;
+    let mut chart = ChartBuilder::on(area)
+        .caption("quality score per iteration (all modes)", ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(38)
+        .y_label_area_size(52)
+        .build_cartesian_2d(lo..hi, 0.0..top)?;
+    chart.configure_mesh().x_desc("quality score").y_desc("fraction of modes").draw()?;
+    for (i, h) in histograms.into_iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        chart
+            .draw_series(LineSeries::new(h, color.stroke_width(2)))?
+            .label(if i == 0 { "backbone (step 0)".to_string() } else { format!("iteration {i}") })
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
+
+fn improvements(area: &Area, fdes: &[Vec<f32>]) -> DrawResult {
+    let mut better = Vec::new();
+    let mut worse = Vec::new();
+    for i in 1..fdes.len() {
+        let pairs: Vec<(f32, f32)> = fdes[i - 1]
+            .iter()
+            .zip(&fdes[i])
+            .map(|(&a, &b)| (a, b))
+            .filter(|(a, b)| a.is_finite() && b.is_finite())
+            .collect();
+        let n = pairs.len().max(1) as f64;
+        better.push((i as f64, pairs.iter().filter(|(a, b)| *b < a - 0.01).count() as f64 / n));
+        worse.push((i as f64, pairs.iter().filter(|(a, b)| *b > a + 0.01).count() as f64 / n));
+    }
+    let last = fdes.len().saturating_sub(1).max(1) as f64;
+    let mut chart = ChartBuilder::on(area)
+        .caption("scenes each iteration improves / worsens", ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(38)
+        .y_label_area_size(52)
+        .build_cartesian_2d(0.5..last + 0.5, 0.0..1.0)?;
+    chart
+        .configure_mesh()
+        .x_desc("iteration (vs. the one before)")
+        .y_desc("fraction of scenes (minFDE +- 1 cm)")
+        .draw()?;
+    for (data, color, name) in [(better, TRUTH, "improved"), (worse, REFINED, "worsened")] {
+        chart
+            .draw_series(LineSeries::new(data.clone(), color.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+        chart.draw_series(data.iter().map(|&p| Circle::new(p, 4, color.filled())))?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}

@@ -1,0 +1,268 @@
+//! The synthetic scene generator: determinism, map sanity, the agent on its lanes, and the
+//! kinematic limits of what it drives.
+
+use glam::DVec2;
+use smartrefine::data::synth::map::{Lane, Map, build};
+use smartrefine::data::synth::{
+    DT, LANE_RADIUS, MapKind, SynthConfig, Turn, generate_scenes, wrap_angle,
+};
+use smartrefine::data::{scene_batch, synthetic_set};
+use smartrefine::rng::StableRng;
+use smartrefine::scene::SceneBatch;
+
+const KINDS: [MapKind; 4] = [
+    MapKind::StraightRoad,
+    MapKind::CurvedRoad,
+    MapKind::FourWay,
+    MapKind::TJunction,
+];
+
+fn maps() -> Vec<Map> {
+    (0..40u64)
+        .flat_map(|seed| {
+            KINDS.map(|kind| build(kind, &mut StableRng::new(seed, 99)))
+        })
+        .collect()
+}
+
+fn heading_change(lane: &Lane) -> f64 {
+    let p = &lane.points;
+    let first = p[1] - p[0];
+    let last = p[p.len() - 1] - p[p.len() - 2];
+    wrap_angle(libm::atan2(last.y, last.x) - libm::atan2(first.y, first.x))
+}
+
+#[test]
+fn a_seed_gives_the_same_set_whatever_its_size_or_thread_count() {
+    let a = synthetic_set(SynthConfig::ARGO1, 40, 7).batch;
+    let b = synthetic_set(SynthConfig::ARGO1, 40, 7).batch;
+    assert_eq!(a, b);
+    let first = synthetic_set(SynthConfig::ARGO1, 10, 7).batch;
+    let prefix: Vec<usize> = (0..10).collect();
+    let mut expected = a.select(&prefix);
+    expected.metadata = first.metadata.clone();
+    assert_eq!(first, expected, "scene i does not depend on the set's size");
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| synthetic_set(SynthConfig::ARGO1, 40, 7).batch);
+    assert_eq!(a, one_thread);
+    let other = synthetic_set(SynthConfig::ARGO1, 40, 8).batch;
+    assert_ne!(a.gt, other.gt);
+}
+
+/// FNV-1a over the bits of every tensor of a batch.
+fn fingerprint(b: &SceneBatch) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |bytes: &[u8]| {
+        for &x in bytes {
+            h = (h ^ u64::from(x)).wrapping_mul(0x100_0000_01b3);
+        }
+    };
+    let floats = [
+        &b.traj,
+        &b.embed,
+        b.gt.as_ref().unwrap(),
+        b.history.as_ref().unwrap(),
+        b.prob.as_ref().unwrap(),
+        &b.agent_heading,
+    ];
+    for v in floats {
+        v.iter().for_each(|x| eat(&x.to_le_bytes()));
+    }
+    b.agent_origin.as_flattened().iter().for_each(|x| eat(&x.to_le_bytes()));
+    b.lanes.positions.as_flattened().iter().for_each(|x| eat(&x.to_le_bytes()));
+    b.lanes.vectors.as_flattened().iter().for_each(|x| eat(&x.to_le_bytes()));
+    eat(&b.lanes.is_intersection);
+    eat(&b.lanes.turn_direction);
+    eat(&b.lanes.traffic_control);
+    h
+}
+
+#[test]
+fn the_set_for_a_seed_is_pinned() {
+    // Every value comes from integer arithmetic, IEEE basic operations and libm, so these hold on
+    // every platform. A deliberate change to the generator or the backbone updates them.
+    let argo1 = fingerprint(&synthetic_set(SynthConfig::ARGO1, 24, 1).batch);
+    let av2 = fingerprint(&synthetic_set(SynthConfig::AV2, 24, 1).batch);
+    assert_eq!(
+        (argo1, av2),
+        (PINNED_ARGO1, PINNED_AV2),
+        "got ({argo1:#018x}, {av2:#018x})"
+    );
+}
+
+const PINNED_ARGO1: u64 = 0;
+const PINNED_AV2: u64 = 0;
+
+#[test]
+fn lanes_are_connected_and_spaced_1_to_2_m() {
+    for map in maps() {
+        for (id, lane) in map.lanes.iter().enumerate() {
+            let end = lane.points[lane.points.len() - 1];
+            for &next in &lane.successors {
+                let start = map.lanes[next].points[0];
+                assert!(end.distance(start) < 1e-9, "{:?} lane {id} -> {next}", map.kind);
+                assert!(map.lanes[next].predecessors.contains(&id));
+            }
+            for w in lane.points.windows(2) {
+                let d = w[0].distance(w[1]);
+                assert!((1.0..=2.0 + 1e-9).contains(&d), "{:?} lane {id}: spacing {d}", map.kind);
+            }
+            if lane.is_intersection {
+                assert_eq!((lane.predecessors.len(), lane.successors.len()), (1, 1));
+            }
+            if let Some(left) = lane.left {
+                assert_eq!(map.lanes[left].right, Some(id));
+                let gap = lane.points[0].distance(map.lanes[left].points[0]);
+                assert!((3.1..3.9).contains(&gap), "neighbour {gap} m away");
+            }
+        }
+        for chain in &map.chains {
+            for w in chain.segments.windows(2) {
+                assert!(map.lanes[w[0]].successors.contains(&w[1]));
+            }
+            assert_eq!(!chain.exits.is_empty(), chain.approach, "approaches and only they exit");
+            if chain.approach {
+                assert!(matches!(map.kind, MapKind::FourWay | MapKind::TJunction));
+            }
+        }
+    }
+}
+
+#[test]
+fn turn_directions_follow_the_geometry() {
+    let mut seen = [0usize; 3];
+    for map in maps() {
+        for lane in &map.lanes {
+            let change = heading_change(lane);
+            seen[lane.turn as usize] += usize::from(lane.is_intersection);
+            match (lane.is_intersection, lane.turn) {
+                (true, Turn::Left) => assert!(change > 0.8, "left turn turns {change} rad"),
+                (true, Turn::Right) => assert!(change < -0.8, "right turn turns {change} rad"),
+                (true, Turn::None) => assert!(change.abs() < 0.5, "straight turns {change}"),
+                (false, turn) => {
+                    assert_eq!(turn, Turn::None);
+                    let length: f64 = lane.points.windows(2).map(|w| w[0].distance(w[1])).sum();
+                    assert!(change.abs() / length < 1.0 / 40.0, "road lane bends {change} rad in {length} m");
+                }
+            }
+        }
+    }
+    assert!(seen.iter().all(|&n| n > 50), "connectors of each kind: {seen:?}");
+}
+
+#[test]
+fn four_way_approaches_offer_left_straight_and_right() {
+    for seed in 0..20 {
+        let map = build(MapKind::FourWay, &mut StableRng::new(seed, 5));
+        let mut turns = [false; 3];
+        for chain in &map.chains {
+            for exit in &chain.exits {
+                turns[exit.turn as usize] = true;
+                assert_eq!(map.lanes[exit.connector].turn, exit.turn);
+            }
+        }
+        assert_eq!(turns, [true; 3], "seed {seed}");
+    }
+}
+
+fn scene_frame(b: &SceneBatch, s: usize, p: [f32; 2]) -> DVec2 {
+    let h = f64::from(b.agent_heading[s]);
+    let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+    let o = b.agent_origin[s];
+    DVec2::new(
+        libm::cos(h) * x - libm::sin(h) * y + f64::from(o[0]),
+        libm::sin(h) * x + libm::cos(h) * y + f64::from(o[1]),
+    )
+}
+
+fn distance_to_lanes(b: &SceneBatch, s: usize, p: DVec2) -> f64 {
+    b.lane_range(s)
+        .map(|j| {
+            let a = DVec2::new(f64::from(b.lanes.positions[j][0]), f64::from(b.lanes.positions[j][1]));
+            let v = DVec2::new(f64::from(b.lanes.vectors[j][0]), f64::from(b.lanes.vectors[j][1]));
+            let u = ((p - a).dot(v) / v.length_squared()).clamp(0.0, 1.0);
+            p.distance(a + v * u)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn the_history_runs_on_lanes_and_the_lanes_surround_the_agent() {
+    for config in [SynthConfig::ARGO1, SynthConfig::AV2] {
+        let set = synthetic_set(config, 150, 3);
+        let b = &set.batch;
+        let h = config.history_steps;
+        assert_eq!(b.history_steps(), Some(h));
+        let history = b.history.as_ref().unwrap();
+        let mut worst = 0.0f64;
+        for s in 0..b.scenes() {
+            let own = &history[s * h * 2..(s + 1) * h * 2];
+            assert_eq!(&own[(h - 1) * 2..], &[0.0, 0.0], "the last history step is the origin");
+            for p in own.chunks_exact(2) {
+                let d = distance_to_lanes(b, s, scene_frame(b, s, [p[0], p[1]]));
+                worst = worst.max(d);
+            }
+            let o = b.agent_origin[s];
+            for j in b.lane_range(s) {
+                let p = b.lanes.positions[j];
+                let d = f64::from((p[0] - o[0]).hypot(p[1] - o[1]));
+                assert!(d <= LANE_RADIUS + 1e-3, "lane point {d} m away");
+                let v = b.lanes.vectors[j];
+                assert!((0.99..=2.001).contains(&v[0].hypot(v[1])));
+            }
+            assert!(!b.lane_range(s).is_empty());
+        }
+        eprintln!("{config}: history at most {worst:.3} m from a lane centerline");
+        assert!(worst < 1.0, "{config}: a history point is {worst} m from every lane");
+    }
+}
+
+#[test]
+fn the_ground_truth_respects_kinematic_limits() {
+    for config in [SynthConfig::ARGO1, SynthConfig::AV2] {
+        let scenes = generate_scenes(config, 400, 11);
+        let (mut top_speed, mut top_accel, mut top_yaw) = (0.0f64, 0.0f64, 0.0f64);
+        for scene in &scenes {
+            let path: Vec<[f64; 2]> = scene.history.iter().chain(&scene.future).copied().collect();
+            let v: Vec<[f64; 2]> = path
+                .windows(2)
+                .map(|w| [(w[1][0] - w[0][0]) / DT, (w[1][1] - w[0][1]) / DT])
+                .collect();
+            for w in v.windows(2) {
+                let speed = w[1][0].hypot(w[1][1]);
+                let accel = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / DT;
+                top_speed = top_speed.max(speed);
+                top_accel = top_accel.max(accel);
+                if w[0][0].hypot(w[0][1]) > 2.0 && speed > 2.0 {
+                    let turn = wrap_angle(libm::atan2(w[1][1], w[1][0]) - libm::atan2(w[0][1], w[0][0]));
+                    top_yaw = top_yaw.max(turn.abs() / DT);
+                }
+            }
+        }
+        eprintln!("{config}: top speed {top_speed:.2} m/s, acceleration {top_accel:.2} m/s^2, yaw rate {top_yaw:.3} rad/s");
+        assert!(top_speed < 30.0, "{config}: {top_speed} m/s");
+        assert!(top_accel < 8.0, "{config}: {top_accel} m/s^2");
+        assert!(top_yaw < 1.2, "{config}: {top_yaw} rad/s");
+    }
+}
+
+#[test]
+fn scenes_cover_every_kind_and_behaviour() {
+    let scenes = generate_scenes(SynthConfig::ARGO1, 400, 5);
+    let count = |f: &dyn Fn(&smartrefine::data::synth::SynthScene) -> bool| scenes.iter().filter(|s| f(s)).count();
+    for kind in KINDS {
+        assert!(count(&|s| s.kind == kind) > 30, "{kind:?}");
+    }
+    let left = count(&|s| s.behaviour.turn == Turn::Left);
+    let right = count(&|s| s.behaviour.turn == Turn::Right);
+    let change = count(&|s| s.behaviour.lane_change);
+    let stops = count(&|s| s.behaviour.stops);
+    eprintln!("of 400: {left} left turns, {right} right turns, {change} lane changes, {stops} stops");
+    assert!(left > 10 && right > 10 && change > 20 && stops > 20);
+    // A batch of these scenes is valid and holds every scene's lanes.
+    let batch = scene_batch(SynthConfig::ARGO1, &scenes);
+    batch.validate().unwrap();
+}
