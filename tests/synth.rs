@@ -8,7 +8,7 @@ use smartrefine::data::synth::{
 };
 use smartrefine::data::{scene_batch, synthetic_set};
 use smartrefine::rng::StableRng;
-use smartrefine::scene::SceneBatch;
+use smartrefine::scene::{SceneBatch, read_batch, write_batch};
 
 const KINDS: [MapKind; 4] = [
     MapKind::StraightRoad,
@@ -19,9 +19,7 @@ const KINDS: [MapKind; 4] = [
 
 fn maps() -> Vec<Map> {
     (0..40u64)
-        .flat_map(|seed| {
-            KINDS.map(|kind| build(kind, &mut StableRng::new(seed, 99)))
-        })
+        .flat_map(|seed| KINDS.map(|kind| build(kind, &mut StableRng::new(seed, 99))))
         .collect()
 }
 
@@ -71,9 +69,20 @@ fn fingerprint(b: &SceneBatch) -> u64 {
     for v in floats {
         v.iter().for_each(|x| eat(&x.to_le_bytes()));
     }
-    b.agent_origin.as_flattened().iter().for_each(|x| eat(&x.to_le_bytes()));
-    b.lanes.positions.as_flattened().iter().for_each(|x| eat(&x.to_le_bytes()));
-    b.lanes.vectors.as_flattened().iter().for_each(|x| eat(&x.to_le_bytes()));
+    b.agent_origin
+        .as_flattened()
+        .iter()
+        .for_each(|x| eat(&x.to_le_bytes()));
+    b.lanes
+        .positions
+        .as_flattened()
+        .iter()
+        .for_each(|x| eat(&x.to_le_bytes()));
+    b.lanes
+        .vectors
+        .as_flattened()
+        .iter()
+        .for_each(|x| eat(&x.to_le_bytes()));
     eat(&b.lanes.is_intersection);
     eat(&b.lanes.turn_direction);
     eat(&b.lanes.traffic_control);
@@ -103,12 +112,20 @@ fn lanes_are_connected_and_spaced_1_to_2_m() {
             let end = lane.points[lane.points.len() - 1];
             for &next in &lane.successors {
                 let start = map.lanes[next].points[0];
-                assert!(end.distance(start) < 1e-9, "{:?} lane {id} -> {next}", map.kind);
+                assert!(
+                    end.distance(start) < 1e-9,
+                    "{:?} lane {id} -> {next}",
+                    map.kind
+                );
                 assert!(map.lanes[next].predecessors.contains(&id));
             }
             for w in lane.points.windows(2) {
                 let d = w[0].distance(w[1]);
-                assert!((1.0..=2.0 + 1e-9).contains(&d), "{:?} lane {id}: spacing {d}", map.kind);
+                assert!(
+                    (1.0..=2.0 + 1e-9).contains(&d),
+                    "{:?} lane {id}: spacing {d}",
+                    map.kind
+                );
             }
             if lane.is_intersection {
                 assert_eq!((lane.predecessors.len(), lane.successors.len()), (1, 1));
@@ -123,7 +140,11 @@ fn lanes_are_connected_and_spaced_1_to_2_m() {
             for w in chain.segments.windows(2) {
                 assert!(map.lanes[w[0]].successors.contains(&w[1]));
             }
-            assert_eq!(!chain.exits.is_empty(), chain.approach, "approaches and only they exit");
+            assert_eq!(
+                !chain.exits.is_empty(),
+                chain.approach,
+                "approaches and only they exit"
+            );
             if chain.approach {
                 assert!(matches!(map.kind, MapKind::FourWay | MapKind::TJunction));
             }
@@ -145,12 +166,18 @@ fn turn_directions_follow_the_geometry() {
                 (false, turn) => {
                     assert_eq!(turn, Turn::None);
                     let length: f64 = lane.points.windows(2).map(|w| w[0].distance(w[1])).sum();
-                    assert!(change.abs() / length < 1.0 / 40.0, "road lane bends {change} rad in {length} m");
+                    assert!(
+                        change.abs() / length < 1.0 / 40.0,
+                        "road lane bends {change} rad in {length} m"
+                    );
                 }
             }
         }
     }
-    assert!(seen.iter().all(|&n| n > 50), "connectors of each kind: {seen:?}");
+    assert!(
+        seen.iter().all(|&n| n > 50),
+        "connectors of each kind: {seen:?}"
+    );
 }
 
 #[test]
@@ -181,8 +208,14 @@ fn scene_frame(b: &SceneBatch, s: usize, p: [f32; 2]) -> DVec2 {
 fn distance_to_lanes(b: &SceneBatch, s: usize, p: DVec2) -> f64 {
     b.lane_range(s)
         .map(|j| {
-            let a = DVec2::new(f64::from(b.lanes.positions[j][0]), f64::from(b.lanes.positions[j][1]));
-            let v = DVec2::new(f64::from(b.lanes.vectors[j][0]), f64::from(b.lanes.vectors[j][1]));
+            let a = DVec2::new(
+                f64::from(b.lanes.positions[j][0]),
+                f64::from(b.lanes.positions[j][1]),
+            );
+            let v = DVec2::new(
+                f64::from(b.lanes.vectors[j][0]),
+                f64::from(b.lanes.vectors[j][1]),
+            );
             let u = ((p - a).dot(v) / v.length_squared()).clamp(0.0, 1.0);
             p.distance(a + v * u)
         })
@@ -200,7 +233,11 @@ fn the_history_runs_on_lanes_and_the_lanes_surround_the_agent() {
         let mut worst = 0.0f64;
         for s in 0..b.scenes() {
             let own = &history[s * h * 2..(s + 1) * h * 2];
-            assert_eq!(&own[(h - 1) * 2..], &[0.0, 0.0], "the last history step is the origin");
+            assert_eq!(
+                &own[(h - 1) * 2..],
+                &[0.0, 0.0],
+                "the last history step is the origin"
+            );
             for p in own.chunks_exact(2) {
                 let d = distance_to_lanes(b, s, scene_frame(b, s, [p[0], p[1]]));
                 worst = worst.max(d);
@@ -216,7 +253,10 @@ fn the_history_runs_on_lanes_and_the_lanes_surround_the_agent() {
             assert!(!b.lane_range(s).is_empty());
         }
         eprintln!("{config}: history at most {worst:.3} m from a lane centerline");
-        assert!(worst < 1.0, "{config}: a history point is {worst} m from every lane");
+        assert!(
+            worst < 1.0,
+            "{config}: a history point is {worst} m from every lane"
+        );
     }
 }
 
@@ -237,12 +277,15 @@ fn the_ground_truth_respects_kinematic_limits() {
                 top_speed = top_speed.max(speed);
                 top_accel = top_accel.max(accel);
                 if w[0][0].hypot(w[0][1]) > 2.0 && speed > 2.0 {
-                    let turn = wrap_angle(libm::atan2(w[1][1], w[1][0]) - libm::atan2(w[0][1], w[0][0]));
+                    let turn =
+                        wrap_angle(libm::atan2(w[1][1], w[1][0]) - libm::atan2(w[0][1], w[0][0]));
                     top_yaw = top_yaw.max(turn.abs() / DT);
                 }
             }
         }
-        eprintln!("{config}: top speed {top_speed:.2} m/s, acceleration {top_accel:.2} m/s^2, yaw rate {top_yaw:.3} rad/s");
+        eprintln!(
+            "{config}: top speed {top_speed:.2} m/s, acceleration {top_accel:.2} m/s^2, yaw rate {top_yaw:.3} rad/s"
+        );
         assert!(top_speed < 30.0, "{config}: {top_speed} m/s");
         assert!(top_accel < 8.0, "{config}: {top_accel} m/s^2");
         assert!(top_yaw < 1.2, "{config}: {top_yaw} rad/s");
@@ -252,7 +295,9 @@ fn the_ground_truth_respects_kinematic_limits() {
 #[test]
 fn scenes_cover_every_kind_and_behaviour() {
     let scenes = generate_scenes(SynthConfig::ARGO1, 400, 5);
-    let count = |f: &dyn Fn(&smartrefine::data::synth::SynthScene) -> bool| scenes.iter().filter(|s| f(s)).count();
+    let count = |f: &dyn Fn(&smartrefine::data::synth::SynthScene) -> bool| {
+        scenes.iter().filter(|s| f(s)).count()
+    };
     for kind in KINDS {
         assert!(count(&|s| s.kind == kind) > 30, "{kind:?}");
     }
@@ -260,9 +305,34 @@ fn scenes_cover_every_kind_and_behaviour() {
     let right = count(&|s| s.behaviour.turn == Turn::Right);
     let change = count(&|s| s.behaviour.lane_change);
     let stops = count(&|s| s.behaviour.stops);
-    eprintln!("of 400: {left} left turns, {right} right turns, {change} lane changes, {stops} stops");
+    eprintln!(
+        "of 400: {left} left turns, {right} right turns, {change} lane changes, {stops} stops"
+    );
     assert!(left > 10 && right > 10 && change > 20 && stops > 20);
     // A batch of these scenes is valid and holds every scene's lanes.
     let batch = scene_batch(SynthConfig::ARGO1, &scenes);
     batch.validate().unwrap();
+}
+
+#[test]
+fn a_batch_with_history_survives_its_file_and_selection() {
+    let batch = synthetic_set(SynthConfig::AV2, 5, 2).batch;
+    let path = std::env::temp_dir().join(format!(
+        "smartrefine-synth-{}.safetensors",
+        std::process::id()
+    ));
+    write_batch(&batch, &path).unwrap();
+    let back = read_batch(&path).unwrap();
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(back, batch);
+    assert_eq!(back.history_steps(), Some(50));
+    let picked = batch.select(&[3, 1]);
+    let h = batch.history.as_ref().unwrap();
+    assert_eq!(picked.history.as_ref().unwrap()[..100], h[300..400]);
+    let mut broken = batch.clone();
+    broken.history.as_mut().unwrap().pop();
+    assert!(
+        broken.validate().is_err(),
+        "a history of the wrong size is refused"
+    );
 }

@@ -28,9 +28,10 @@ pub struct DemoArgs {
     /// Compute path: cpu, gpu or auto.
     #[arg(long, default_value_t = Device::Auto)]
     device: Device,
-    /// Adaptive-refinement thresholds, one table row each (comma-separated); the first is the
-    /// one drawn in the scene pictures.
-    #[arg(long, value_delimiter = ',', default_values_t = vec![0.5, 0.3, 0.7])]
+    /// Adaptive-refinement thresholds, one table row each (comma-separated; the first is named
+    /// in the scene pictures). Default: the paper's 0.5 and the quartiles of the set's initial
+    /// quality scores.
+    #[arg(long, value_delimiter = ',')]
     threshold: Vec<f32>,
     /// Folder for the pictures.
     #[arg(long, default_value = "smartrefine-demo")]
@@ -42,10 +43,13 @@ pub struct DemoArgs {
 
 /// `weights/<name>` under the working directory, else under the source checkout.
 fn shipped(name: &str) -> Option<PathBuf> {
-    [Path::new("weights"), &Path::new(env!("CARGO_MANIFEST_DIR")).join("weights")]
-        .iter()
-        .map(|dir| dir.join(name))
-        .find(|p| p.is_file())
+    [
+        Path::new("weights"),
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("weights"),
+    ]
+    .iter()
+    .map(|dir| dir.join(name))
+    .find(|p| p.is_file())
 }
 
 fn default_weights(config: SynthConfig) -> PathBuf {
@@ -55,7 +59,10 @@ fn default_weights(config: SynthConfig) -> PathBuf {
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
-    let weights = args.weights.clone().unwrap_or_else(|| default_weights(args.config));
+    let weights = args
+        .weights
+        .clone()
+        .unwrap_or_else(|| default_weights(args.config));
     let options = DemoOptions {
         config: args.config,
         scenes: args.scenes,
@@ -97,6 +104,17 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "scene generation (maps, driving, backbone): {:.0} scenes/s\n",
         report.synth_scenes_per_second
     );
+    if report.automatic_thresholds {
+        println!(
+            "adaptive thresholds: 0.5 (the paper's) and the quartiles of this set's initial quality \
+             scores ({}),\nso that each adaptive row skips a different share of scenes.\n",
+            report.thresholds[1..]
+                .iter()
+                .map(|t| t.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     print!("{}", render_table(&report.rows));
     println!(
         "\nminADE/minFDE in metres over the best of {} modes; MR: minFDE > 2 m; brier-minFDE adds \

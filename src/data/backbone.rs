@@ -149,7 +149,12 @@ struct Rollout {
 
 /// Integrates from the origin at `speed` along `heading`; `control(speed, turned)` gives the
 /// acceleration and yaw rate of each step from the speed and the heading change so far.
-fn rollout(steps: usize, speed: f64, heading: f64, control: impl Fn(f64, f64) -> (f64, f64)) -> Rollout {
+fn rollout(
+    steps: usize,
+    speed: f64,
+    heading: f64,
+    control: impl Fn(f64, f64) -> (f64, f64),
+) -> Rollout {
     let (mut x, mut y, mut v, mut theta) = (0.0f64, 0.0f64, speed, heading);
     let mut out = Rollout {
         points: Vec::with_capacity(steps),
@@ -332,7 +337,11 @@ pub fn propose(history: &[[f64; 2]], valid: Option<&[bool]>, future_steps: usize
             end[1] / 20.0,
             turned / std::f64::consts::FRAC_PI_2,
             length / 50.0,
-            if length > 1.0 { turned / length * 10.0 } else { 0.0 },
+            if length > 1.0 {
+                turned / length * 10.0
+            } else {
+                0.0
+            },
             peak_yaw / 0.5,
             final_speed / 10.0,
             (final_speed - k.speed) / horizon / 3.0,
@@ -352,7 +361,10 @@ pub fn propose(history: &[[f64; 2]], valid: Option<&[bool]>, future_steps: usize
         let h = history.len();
         for j in 0..8 {
             let back = (20 - j * 20 / 8).min(h.saturating_sub(1));
-            let p = history.get(h.wrapping_sub(1 + back)).copied().unwrap_or([0.0; 2]);
+            let p = history
+                .get(h.wrapping_sub(1 + back))
+                .copied()
+                .unwrap_or([0.0; 2]);
             f.push(p[0] / 50.0);
             f.push(p[1] / 10.0);
         }

@@ -46,7 +46,12 @@ pub fn scene_batch(config: SynthConfig, scenes: &[SynthScene]) -> SceneBatch {
     let mut batch = SceneBatch::empty(MODES, t, FEATURES);
     let histories: Vec<Vec<f32>> = scenes
         .iter()
-        .map(|s| s.history.iter().flat_map(|p| [p[0] as f32, p[1] as f32]).collect())
+        .map(|s| {
+            s.history
+                .iter()
+                .flat_map(|p| [p[0] as f32, p[1] as f32])
+                .collect()
+        })
         .collect();
     let proposals: Vec<Proposals> = histories
         .par_iter()

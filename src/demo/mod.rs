@@ -36,7 +36,9 @@ pub struct DemoOptions {
     pub seed: u64,
     pub weights: PathBuf,
     pub device: Device,
-    /// Adaptive thresholds, one table row each; the first is drawn in the scene pictures.
+    /// Adaptive thresholds, one table row each. Empty: the paper's 0.5 and the quartiles of the
+    /// set's initial (mean) quality scores, so that each row skips a different share of scenes
+    /// whatever the weights.
     pub thresholds: Vec<f32>,
     pub out_dir: PathBuf,
     /// Scene pictures to draw.
@@ -80,8 +82,33 @@ pub struct DemoReport {
     pub provenance: Provenance,
     pub rows: Vec<Row>,
     pub pictures: Vec<PathBuf>,
+    /// The adaptive thresholds run, and whether they were chosen from the scores.
+    pub thresholds: Vec<f32>,
+    pub automatic_thresholds: bool,
     /// Scenes per second of the generator (maps, driving and backbone together).
     pub synth_scenes_per_second: f64,
+}
+
+/// The paper's threshold and the quartiles of the scenes' initial scores (reduced per scene as
+/// `Policy` reduces them), rounded to 3 decimals.
+fn automatic_thresholds(engine: &mut Engine, set: &SynthSet) -> Result<Vec<f32>> {
+    let policy = Policy::adaptive(0.5, 0);
+    let out = engine.refine(&set.batch, &policy)?;
+    let mut q0: Vec<f32> = out
+        .scores
+        .chunks_exact(out.modes.max(1))
+        .map(|q| policy.reduce.apply(q))
+        .collect();
+    q0.sort_by(f32::total_cmp);
+    let mut thresholds = vec![0.5];
+    for quartile in [1, 2, 3] {
+        let q = q0[(q0.len() - 1) * quartile / 4];
+        let q = (q * 1000.0).round() / 1000.0;
+        if !thresholds.contains(&q) {
+            thresholds.push(q);
+        }
+    }
+    Ok(thresholds)
 }
 
 fn bar(show: bool, len: u64, message: &str) -> ProgressBar {
@@ -107,7 +134,13 @@ fn timed_refine(
 ) -> Result<(RefineOutput, f64)> {
     let s = set.batch.scenes();
     let config = engine.config().clone();
-    let mut out = RefineOutput::new(0, set.batch.modes, set.batch.steps, config.segments, policy.max_iterations);
+    let mut out = RefineOutput::new(
+        0,
+        set.batch.modes,
+        set.batch.steps,
+        config.segments,
+        policy.max_iterations,
+    );
     let all: Vec<usize> = (0..s).collect();
     let mut seconds = 0.0;
     for part in all.chunks(CHUNK) {
@@ -196,21 +229,36 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
         scenes_per_second: set.batch.scenes() as f64 / backbone_seconds.max(1e-9),
     }];
 
-    let runs = (iterations + options.thresholds.len()) as u64 * set.batch.scenes() as u64;
+    let automatic = options.thresholds.is_empty();
+    let thresholds = if automatic {
+        automatic_thresholds(&mut engine, &set)?
+    } else {
+        options.thresholds.clone()
+    };
+    let runs = (iterations + thresholds.len()) as u64 * set.batch.scenes() as u64;
     let progress = bar(options.progress, runs, "refining");
     let mut fixed = Vec::with_capacity(iterations);
     for n in 1..=iterations {
-        progress.set_message(format!("fixed, {n} iteration{}", if n > 1 { "s" } else { "" }));
+        progress.set_message(format!(
+            "fixed, {n} iteration{}",
+            if n > 1 { "s" } else { "" }
+        ));
         let (out, seconds) = timed_refine(&mut engine, &set, &Policy::fixed(n), &progress)?;
         rows.push(row(format!("fixed {n}"), &set, &out, &engine, seconds)?);
         fixed.push(out);
     }
-    let mut adaptive = Vec::with_capacity(options.thresholds.len());
-    for &threshold in &options.thresholds {
+    let mut adaptive = Vec::with_capacity(thresholds.len());
+    for &threshold in &thresholds {
         progress.set_message(format!("adaptive, threshold {threshold}"));
         let policy = Policy::adaptive(threshold, iterations);
         let (out, seconds) = timed_refine(&mut engine, &set, &policy, &progress)?;
-        rows.push(row(format!("adaptive {threshold}"), &set, &out, &engine, seconds)?);
+        rows.push(row(
+            format!("adaptive {threshold}"),
+            &set,
+            &out,
+            &engine,
+            seconds,
+        )?);
         adaptive.push((threshold, out));
     }
     progress.finish_and_clear();
@@ -225,18 +273,19 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
     })?;
     let drawing = bar(options.progress, 1, "drawing");
     let mut pictures = Vec::new();
-    let last_fixed = fixed.last().ok_or_else(|| Error::Input("the weights have I = 0".into()))?;
-    let shown = adaptive
-        .first()
-        .map(|(t, o)| (format!("adaptive {t}"), o))
-        .unwrap_or((format!("fixed {iterations}"), last_fixed));
+    let last_fixed = fixed
+        .last()
+        .ok_or_else(|| Error::Input("the weights have I = 0".into()))?;
     for scene in plots::pick_scenes(&set, options.pictures) {
         let path = options.out_dir.join(format!("scene-{scene:04}.svg"));
-        plots::scene(&path, &set, scene, &shown.0, shown.1)?;
+        let chosen = adaptive
+            .first()
+            .map(|(t, o)| format!("adaptive {t} would run {}", o.iterations[scene]));
+        plots::scene(&path, &set, scene, last_fixed, chosen.as_deref())?;
         pictures.push(path);
     }
     let path = options.out_dir.join("accuracy-vs-iterations.svg");
-    plots::accuracy_vs_iterations(&path, &rows, options.thresholds.len())?;
+    plots::accuracy_vs_iterations(&path, &rows, thresholds.len())?;
     pictures.push(path);
     let path = options.out_dir.join("quality-scores.svg");
     plots::quality_scores(&path, last_fixed, &fdes)?;
@@ -248,6 +297,8 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
         provenance,
         rows,
         pictures,
+        thresholds,
+        automatic_thresholds: automatic,
         synth_scenes_per_second: set.batch.scenes() as f64 / synth_seconds.max(1e-9),
     })
 }

@@ -82,7 +82,8 @@ fn lane_lines(set: &SynthSet, s: usize) -> Vec<(bool, Vec<(f64, f64)>)> {
         let [px, py] = b.lanes.positions[j];
         let [vx, vy] = b.lanes.vectors[j];
         let junction = b.lanes.is_intersection[j] == 1;
-        let continues = end.is_some_and(|(ex, ey)| (ex - px).abs() < 1e-3 && (ey - py).abs() < 1e-3)
+        let continues = end
+            .is_some_and(|(ex, ey)| (ex - px).abs() < 1e-3 && (ey - py).abs() < 1e-3)
             && lines.last().is_some_and(|l| l.0 == junction);
         if !continues {
             lines.push((junction, vec![to_agent(f64::from(px), f64::from(py))]));
@@ -96,8 +97,15 @@ fn lane_lines(set: &SynthSet, s: usize) -> Vec<(bool, Vec<(f64, f64)>)> {
     lines
 }
 
-/// Scene `s`: lanes, history, ground truth, the backbone's proposals and `refined`'s output.
-pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &RefineOutput) -> Result<()> {
+/// Scene `s`: lanes, history, ground truth, the backbone's proposals and `refined`'s output
+/// (with `note` on the schedule added to the caption).
+pub fn scene(
+    path: &Path,
+    set: &SynthSet,
+    s: usize,
+    refined: &RefineOutput,
+    note: Option<&str>,
+) -> Result<()> {
     let b = &set.batch;
     let (k, t) = (b.modes, b.steps);
     let h = b.history_steps().unwrap_or(0);
@@ -106,8 +114,12 @@ pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &Refin
         .as_deref()
         .map(|v| pairs(&v[s * h * 2..(s + 1) * h * 2]))
         .unwrap_or_default();
-    let truth = b.gt.as_deref().map(|g| pairs(&g[s * t * 2..(s + 1) * t * 2])).unwrap_or_default();
-    let proposals: Vec<Vec<(f64, f64)>> = pairs(b.traj_of(s)).chunks(t).map(<[_]>::to_vec).collect();
+    let truth =
+        b.gt.as_deref()
+            .map(|g| pairs(&g[s * t * 2..(s + 1) * t * 2]))
+            .unwrap_or_default();
+    let proposals: Vec<Vec<(f64, f64)>> =
+        pairs(b.traj_of(s)).chunks(t).map(<[_]>::to_vec).collect();
     let per = k * t * 2;
     let after: Vec<Vec<(f64, f64)>> = pairs(&refined.traj[s * per..(s + 1) * per])
         .chunks(t)
@@ -115,7 +127,11 @@ pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &Refin
         .collect();
 
     // A square view around everything the agent did and was predicted to do.
-    let all = history.iter().chain(&truth).chain(proposals.iter().flatten()).chain(after.iter().flatten());
+    let all = history
+        .iter()
+        .chain(&truth)
+        .chain(proposals.iter().flatten())
+        .chain(after.iter().flatten());
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for &(x, y) in all {
         x0 = x0.min(x);
@@ -125,13 +141,22 @@ pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &Refin
     }
     let span = (x1 - x0).max(y1 - y0).max(20.0) + 16.0;
     let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-    let (x0, x1, y0, y1) = (cx - span / 2.0, cx + span / 2.0, cy - span / 2.0, cy + span / 2.0);
+    let (x0, x1, y0, y1) = (
+        cx - span / 2.0,
+        cx + span / 2.0,
+        cy - span / 2.0,
+        cy + span / 2.0,
+    );
 
     let fail = failed(path);
     let root = SVGBackend::new(path, (760, 820)).into_drawing_area();
     root.fill(&WHITE).map_err(&fail)?;
     let info = &set.scenes[s];
-    let what = match (info.behaviour.turn, info.behaviour.lane_change, info.behaviour.stops) {
+    let what = match (
+        info.behaviour.turn,
+        info.behaviour.lane_change,
+        info.behaviour.stops,
+    ) {
         (Turn::Left, ..) => "turns left",
         (Turn::Right, ..) => "turns right",
         (_, true, _) => "changes lanes",
@@ -139,10 +164,11 @@ pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &Refin
         _ => "drives on",
     };
     let caption = format!(
-        "scene {s}: {}, agent {what}; {label}, {} iteration{}",
+        "scene {s}: {}, agent {what}; refined: {} iteration{}{}",
         info.kind.name(),
         refined.iterations[s],
-        if refined.iterations[s] == 1 { "" } else { "s" }
+        if refined.iterations[s] == 1 { "" } else { "s" },
+        note.map(|n| format!(" ({n})")).unwrap_or_default()
     );
     let mut chart = ChartBuilder::on(&root)
         .caption(caption, ("sans-serif", 17))
@@ -158,7 +184,8 @@ pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &Refin
         .y_desc("y (m)")
         .draw()
         .map_err(&fail)?;
-    let inside = |&(x, y): &(f64, f64)| x >= x0 - 5.0 && x <= x1 + 5.0 && y >= y0 - 5.0 && y <= y1 + 5.0;
+    let inside =
+        |&(x, y): &(f64, f64)| x >= x0 - 5.0 && x <= x1 + 5.0 && y >= y0 - 5.0 && y <= y1 + 5.0;
     for (junction, line) in lane_lines(set, s) {
         if !line.iter().any(inside) {
             continue;
@@ -176,9 +203,9 @@ pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &Refin
             ))
             .map_err(&fail)?;
         if m == 0 {
-            series
-                .label("backbone proposals")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], PROPOSAL.stroke_width(2)));
+            series.label("backbone proposals").legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], PROPOSAL.stroke_width(2))
+            });
         }
     }
     for (m, p) in after.iter().enumerate() {
@@ -189,9 +216,9 @@ pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &Refin
             ))
             .map_err(&fail)?;
         if m == 0 {
-            series
-                .label("refined")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], REFINED.stroke_width(2)));
+            series.label("refined").legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], REFINED.stroke_width(2))
+            });
         }
     }
     chart
@@ -203,12 +230,19 @@ pub fn scene(path: &Path, set: &SynthSet, s: usize, label: &str, refined: &Refin
         .label("ground truth")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], TRUTH.stroke_width(3)));
     chart
-        .draw_series(LineSeries::new(history.iter().copied(), HISTORY.stroke_width(3)))
+        .draw_series(LineSeries::new(
+            history.iter().copied(),
+            HISTORY.stroke_width(3),
+        ))
         .map_err(&fail)?
         .label("history")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], HISTORY.stroke_width(3)));
     chart
-        .draw_series(std::iter::once(Circle::new((0.0, 0.0), 4, HISTORY.filled())))
+        .draw_series(std::iter::once(Circle::new(
+            (0.0, 0.0),
+            4,
+            HISTORY.filled(),
+        )))
         .map_err(&fail)?;
     chart
         .configure_series_labels()
@@ -257,19 +291,33 @@ pub fn accuracy_vs_iterations(path: &Path, rows: &[Row], adaptive: usize) -> Res
         .draw_series(line.iter().map(|&p| Circle::new(p, 4, PROPOSAL.filled())))
         .map_err(&fail)?;
     chart
-        .draw_series(points.iter().map(|r| TriangleMarker::new((r.mean_iterations, fde(r)), 6, REFINED.filled())))
+        .draw_series(
+            points
+                .iter()
+                .map(|r| TriangleMarker::new((r.mean_iterations, fde(r)), 6, REFINED.filled())),
+        )
         .map_err(&fail)?
         .label("adaptive (threshold)")
         .legend(|(x, y)| TriangleMarker::new((x + 9, y), 6, REFINED.filled()));
     chart
         .draw_series(points.iter().map(|r| {
             let threshold = r.label.trim_start_matches("adaptive ").to_string();
-            Text::new(threshold, (r.mean_iterations + 0.06, fde(r)), ("sans-serif", 14))
+            Text::new(
+                threshold,
+                (r.mean_iterations + 0.06, fde(r)),
+                ("sans-serif", 14),
+            )
         }))
         .map_err(&fail)?;
+    // The legend goes where the fixed line is not: above it when refinement helps.
+    let helps = fixed.last().map(fde) < fixed.first().map(fde);
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
+        .position(if helps {
+            SeriesLabelPosition::UpperRight
+        } else {
+            SeriesLabelPosition::LowerRight
+        })
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()
@@ -294,7 +342,10 @@ pub fn quality_scores(path: &Path, fixed: &RefineOutput, fdes: &[Vec<f32>]) -> R
 }
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
-type DrawResult = std::result::Result<(), DrawingAreaErrorKind<<SVGBackend<'static> as DrawingBackend>::ErrorType>>;
+type DrawResult = std::result::Result<
+    (),
+    DrawingAreaErrorKind<<SVGBackend<'static> as DrawingBackend>::ErrorType>,
+>;
 
 fn score_histograms(area: &Area, fixed: &RefineOutput, k: usize, i_max: usize) -> DrawResult {
     let per_scene = (i_max + 1) * k;
@@ -308,8 +359,16 @@ fn score_histograms(area: &Area, fixed: &RefineOutput, k: usize, i_max: usize) -
     };
     let all: Vec<Vec<f64>> = (0..=i_max).map(of_iteration).collect();
     let lo = all.iter().flatten().copied().fold(f64::INFINITY, f64::min);
-    let hi = all.iter().flatten().copied().fold(f64::NEG_INFINITY, f64::max);
-    let (lo, hi) = if lo.is_finite() && hi > lo { (lo, hi) } else { (0.0, 1.0) };
+    let hi = all
+        .iter()
+        .flatten()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (0.0, 1.0)
+    };
     let bins = 24;
     let width = (hi - lo) / bins as f64;
     let histograms: Vec<Vec<(f64, f64)>> = all
@@ -329,18 +388,31 @@ fn score_histograms(area: &Area, fixed: &RefineOutput, k: usize, i_max: usize) -
         .collect();
     let top = histograms.iter().flatten().map(|p| p.1).fold(0.0, f64::max) * 1.1 + 1e-3;
     let mut chart = ChartBuilder::on(area)
-        .caption("quality score per iteration (all modes)", ("sans-serif", 18))
+        .caption(
+            "quality score per iteration (all modes)",
+            ("sans-serif", 18),
+        )
         .margin(12)
         .x_label_area_size(38)
         .y_label_area_size(52)
         .build_cartesian_2d(lo..hi, 0.0..top)?;
-    chart.configure_mesh().x_desc("quality score").y_desc("fraction of modes").draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("quality score")
+        .y_desc("fraction of modes")
+        .draw()?;
     for (i, h) in histograms.into_iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
         chart
             .draw_series(LineSeries::new(h, color.stroke_width(2)))?
-            .label(if i == 0 { "backbone (step 0)".to_string() } else { format!("iteration {i}") })
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+            .label(if i == 0 {
+                "backbone (step 0)".to_string()
+            } else {
+                format!("iteration {i}")
+            })
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()
@@ -361,12 +433,21 @@ fn improvements(area: &Area, fdes: &[Vec<f32>]) -> DrawResult {
             .filter(|(a, b)| a.is_finite() && b.is_finite())
             .collect();
         let n = pairs.len().max(1) as f64;
-        better.push((i as f64, pairs.iter().filter(|(a, b)| *b < a - 0.01).count() as f64 / n));
-        worse.push((i as f64, pairs.iter().filter(|(a, b)| *b > a + 0.01).count() as f64 / n));
+        better.push((
+            i as f64,
+            pairs.iter().filter(|(a, b)| *b < a - 0.01).count() as f64 / n,
+        ));
+        worse.push((
+            i as f64,
+            pairs.iter().filter(|(a, b)| *b > a + 0.01).count() as f64 / n,
+        ));
     }
     let last = fdes.len().saturating_sub(1).max(1) as f64;
     let mut chart = ChartBuilder::on(area)
-        .caption("scenes each iteration improves / worsens", ("sans-serif", 18))
+        .caption(
+            "scenes each iteration improves / worsens",
+            ("sans-serif", 18),
+        )
         .margin(12)
         .x_label_area_size(38)
         .y_label_area_size(52)
@@ -380,7 +461,9 @@ fn improvements(area: &Area, fdes: &[Vec<f32>]) -> DrawResult {
         chart
             .draw_series(LineSeries::new(data.clone(), color.stroke_width(2)))?
             .label(name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
         chart.draw_series(data.iter().map(|&p| Circle::new(p, 4, color.filled())))?;
     }
     chart

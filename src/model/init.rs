@@ -126,7 +126,12 @@ mod tests {
         assert!(w.fc_encoder.bias.iter().all(|&v| v == 0.0));
         let bound = (6.0f32 / (128.0 + 64.0)).sqrt();
         assert!(w.fc_encoder.weight.iter().all(|v| v.abs() <= bound));
-        let spread = w.fc_encoder.weight.iter().map(|v| v.abs()).fold(0.0, f32::max);
+        let spread = w
+            .fc_encoder
+            .weight
+            .iter()
+            .map(|v| v.abs())
+            .fold(0.0, f32::max);
         assert!(spread > 0.9 * bound, "uses the whole range: {spread}");
         let b = &w.blocks[1];
         assert!(b.norm1.weight.iter().all(|&v| v == 1.0));

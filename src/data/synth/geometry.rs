@@ -118,7 +118,11 @@ pub fn point_at(points: &[DVec2], s: &[f64], at: f64) -> DVec2 {
     }
     let i = s.partition_point(|&v| v <= at).clamp(1, last);
     let span = s[i] - s[i - 1];
-    let u = if span > 0.0 { (at - s[i - 1]) / span } else { 0.0 };
+    let u = if span > 0.0 {
+        (at - s[i - 1]) / span
+    } else {
+        0.0
+    };
     points[i - 1].lerp(points[i], u)
 }
 
@@ -298,13 +302,16 @@ mod tests {
         let line = ReferenceLine::integrate(
             DVec2::ZERO,
             0.0,
-            &[Stretch {
-                length: 0.5,
-                curvature: 1.0 / r,
-            }, Stretch {
-                length: quarter - 0.5,
-                curvature: 1.0 / r,
-            }],
+            &[
+                Stretch {
+                    length: 0.5,
+                    curvature: 1.0 / r,
+                },
+                Stretch {
+                    length: quarter - 0.5,
+                    curvature: 1.0 / r,
+                },
+            ],
         );
         let end = *line.points.last().unwrap();
         assert!((end - DVec2::new(r, r)).length() < 0.2, "{end}");

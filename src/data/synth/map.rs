@@ -10,9 +10,7 @@
 
 use glam::DVec2;
 
-use super::geometry::{
-    ReferenceLine, Stretch, angle_of, bezier, direction, resample, wrap_angle,
-};
+use super::geometry::{ReferenceLine, Stretch, angle_of, bezier, direction, resample, wrap_angle};
 use crate::rng::StableRng;
 
 /// What kind of place the map is.

@@ -135,7 +135,11 @@ fn speed_plan(rng: &mut StableRng, limit: f64, duration: f64) -> SpeedPlan {
     if rng.chance(0.08) {
         let at = rng.uniform(0.0, duration);
         let back = at + rng.uniform(1.0, 4.0);
-        let resume = changes.iter().rev().find(|c| c.0 <= back).map_or(limit, |c| c.1);
+        let resume = changes
+            .iter()
+            .rev()
+            .find(|c| c.0 <= back)
+            .map_or(limit, |c| c.1);
         changes.retain(|c| c.0 < at || c.0 > back);
         changes.push((at, rng.uniform(0.0, 3.0)));
         changes.push((back, resume));
@@ -216,7 +220,9 @@ pub fn generate(seed: u64, index: u64, history: usize, future: usize) -> SynthSc
         DVec2::new(rng.uniform(-100.0, 100.0), rng.uniform(-100.0, 100.0)),
     );
 
-    let first_stop = stop_at(&base).map(|p| p.station).filter(|&line| line > start);
+    let first_stop = stop_at(&base)
+        .map(|p| p.station)
+        .filter(|&line| line > start);
     let v0 = v0.min(safe_speed(&base.path, start, &style, first_stop));
     let mut samples = drive(
         &base.path,
@@ -244,7 +250,9 @@ pub fn generate(seed: u64, index: u64, history: usize, future: usize) -> SynthSc
                 let offset = target.path.length() - line;
                 path.length() - offset
             });
-            let plan_b = stop.zip(dwell).map(|(station, dwell)| StopPlan { station, dwell });
+            let plan_b = stop
+                .zip(dwell)
+                .map(|(station, dwell)| StopPlan { station, dwell });
             let again = drive(&path, start, v0, steps, &style, &plan, plan_b, &noise);
             if again[present].station < begin - 1.0 {
                 // Stations on the new path are offset from the target's by a constant.
@@ -295,9 +303,7 @@ fn assemble(
             }
             let (p, q) = (to_scene(w[0]), to_scene(w[1]));
             lanes.positions.push([p.x as f32, p.y as f32]);
-            lanes
-                .vectors
-                .push([(q.x - p.x) as f32, (q.y - p.y) as f32]);
+            lanes.vectors.push([(q.x - p.x) as f32, (q.y - p.y) as f32]);
             lanes.is_intersection.push(u8::from(lane.is_intersection));
             lanes.turn_direction.push(lane.turn as u8);
             lanes.traffic_control.push(u8::from(lane.traffic_control));
@@ -306,7 +312,10 @@ fn assemble(
     SynthScene {
         kind: map.kind,
         behaviour,
-        history: samples[..=present].iter().map(|s| to_agent(s.position)).collect(),
+        history: samples[..=present]
+            .iter()
+            .map(|s| to_agent(s.position))
+            .collect(),
         future: samples[present + 1..]
             .iter()
             .map(|s| to_agent(s.position))
