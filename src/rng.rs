@@ -89,13 +89,14 @@ mod tests {
 
     #[test]
     fn first_values_are_pinned() {
-        // The ChaCha8 stream is specified, so these values hold on every platform.
+        // The ChaCha8 stream and the conversions are specified, so these hold on every platform
+        // and must not change with a dependency update.
         let mut r = StableRng::new(0, 0);
-        let first = r.next_u64();
-        let mut again = StableRng::new(0, 0);
-        assert_eq!(first, again.next_u64());
-        let u = StableRng::new(1, 2).unit();
-        assert!((0.0..1.0).contains(&u));
+        assert_eq!(r.next_u64(), 0xb585_f767_a79a_3b6c);
+        assert_eq!(r.next_u64(), 0x7746_a55f_bad8_c037);
+        let mut r = StableRng::new(1, 2);
+        assert_eq!(r.unit(), 0.8763941225053686);
+        assert_eq!(r.normal(), -0.7849530244895365);
     }
 
     #[test]

@@ -28,11 +28,8 @@ pub struct SynthArgs {
 
 pub fn run(args: SynthArgs) -> Result<()> {
     let started = Instant::now();
-    let mut set = synthetic_set(args.config, args.scenes, args.seed);
+    let set = synthetic_set(args.config, args.scenes, args.seed);
     let seconds = started.elapsed().as_secs_f64();
-    set.batch
-        .metadata
-        .insert("seed".into(), args.seed.to_string());
     write_batch(&set.batch, &args.out)?;
     let c = args.config;
     println!(

@@ -22,7 +22,8 @@ pub struct SynthSet {
 /// probabilities, the history and the ground truth (every future step valid).
 pub fn synthetic_set(config: SynthConfig, count: usize, seed: u64) -> SynthSet {
     let scenes = generate_scenes(config, count, seed);
-    let batch = scene_batch(config, &scenes);
+    let mut batch = scene_batch(config, &scenes);
+    batch.metadata.insert("seed".into(), seed.to_string());
     SynthSet {
         config,
         batch,
@@ -42,7 +43,7 @@ pub fn propose_f32(history: &[f32], future_steps: usize) -> Proposals {
 
 /// Assembles generated scenes into a batch.
 pub fn scene_batch(config: SynthConfig, scenes: &[SynthScene]) -> SceneBatch {
-    let (h, t) = (config.history_steps, config.future_steps);
+    let t = config.future_steps;
     let mut batch = SceneBatch::empty(MODES, t, FEATURES);
     let histories: Vec<Vec<f32>> = scenes
         .iter()
@@ -76,7 +77,6 @@ pub fn scene_batch(config: SynthConfig, scenes: &[SynthScene]) -> SceneBatch {
     batch.gt = Some(gt);
     batch.prob = Some(prob);
     batch.history = Some(histories.concat());
-    let _ = h;
     batch
         .metadata
         .insert("source".into(), "smartrefine synth".into());

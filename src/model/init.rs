@@ -116,6 +116,7 @@ mod tests {
             r_lo: 2.0,
             r_hi: 10.0,
             radius_decay: 0.8,
+            num_modes: None,
         }
     }
 

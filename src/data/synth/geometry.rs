@@ -35,10 +35,28 @@ pub fn left_normal(v: DVec2) -> DVec2 {
     DVec2::new(-v.y, v.x)
 }
 
-/// `v` rotated by `theta`.
-pub fn rotate(v: DVec2, theta: f64) -> DVec2 {
-    let (s, c) = (libm::sin(theta), libm::cos(theta));
-    DVec2::new(c * v.x - s * v.y, s * v.x + c * v.y)
+/// A rotation by a fixed angle, its sine and cosine computed once.
+#[derive(Debug, Clone, Copy)]
+pub struct Rotation {
+    sin: f64,
+    cos: f64,
+}
+
+impl Rotation {
+    pub fn new(theta: f64) -> Self {
+        Self {
+            sin: libm::sin(theta),
+            cos: libm::cos(theta),
+        }
+    }
+
+    /// `v` rotated.
+    pub fn apply(&self, v: DVec2) -> DVec2 {
+        DVec2::new(
+            self.cos * v.x - self.sin * v.y,
+            self.sin * v.x + self.cos * v.y,
+        )
+    }
 }
 
 /// One stretch of a reference line: `length` metres over which the curvature goes linearly from
@@ -49,11 +67,12 @@ pub struct Stretch {
     pub curvature: f64,
 }
 
-/// A road's reference line: dense points and headings, integrated from `start` at `heading`.
+/// A road's reference line: dense points and their left normals, integrated from `start` at
+/// `heading`.
 #[derive(Debug, Clone)]
 pub struct ReferenceLine {
     pub points: Vec<DVec2>,
-    pub headings: Vec<f64>,
+    pub normals: Vec<DVec2>,
 }
 
 impl ReferenceLine {
@@ -77,15 +96,19 @@ impl ReferenceLine {
             }
             kappa = stretch.curvature;
         }
-        Self { points, headings }
+        let normals = headings
+            .iter()
+            .map(|&h| left_normal(direction(h)))
+            .collect();
+        Self { points, normals }
     }
 
     /// The line shifted by `offset` metres to its left (negative: right).
     pub fn offset(&self, offset: f64) -> Vec<DVec2> {
         self.points
             .iter()
-            .zip(&self.headings)
-            .map(|(&p, &h)| p + left_normal(direction(h)) * offset)
+            .zip(&self.normals)
+            .map(|(&p, &n)| p + n * offset)
             .collect()
     }
 }
@@ -107,32 +130,33 @@ pub fn polyline_length(points: &[DVec2]) -> f64 {
     points.windows(2).map(|w| w[0].distance(w[1])).sum()
 }
 
-/// The point at arc length `at` of a polyline with cumulative stations `s` (clamped to its ends).
-pub fn point_at(points: &[DVec2], s: &[f64], at: f64) -> DVec2 {
-    let last = points.len() - 1;
-    if at <= 0.0 || last == 0 {
-        return points[0];
-    }
-    if at >= s[last] {
-        return points[last];
-    }
-    let i = s.partition_point(|&v| v <= at).clamp(1, last);
-    let span = s[i] - s[i - 1];
-    let u = if span > 0.0 {
-        (at - s[i - 1]) / span
-    } else {
-        0.0
-    };
-    points[i - 1].lerp(points[i], u)
-}
-
-/// The polyline resampled at `n + 1` points evenly spaced along its length, keeping both ends.
+/// The polyline resampled at `n + 1` points evenly spaced along its length, keeping both ends
+/// (one sweep: the stations wanted only grow).
 pub fn resample_count(points: &[DVec2], n: usize) -> Vec<DVec2> {
     let s = stations(points);
-    let total = s[s.len() - 1];
-    (0..=n)
-        .map(|i| point_at(points, &s, total * i as f64 / n.max(1) as f64))
-        .collect()
+    let last = points.len() - 1;
+    let total = s[last];
+    let n = n.max(1);
+    let mut out = Vec::with_capacity(n + 1);
+    let mut j = 1.min(last);
+    for i in 0..=n {
+        if i == n || last == 0 {
+            out.push(points[last]);
+            continue;
+        }
+        let at = total * i as f64 / n as f64;
+        while j < last && s[j] <= at {
+            j += 1;
+        }
+        let span = s[j] - s[j - 1];
+        let u = if span > 0.0 {
+            (at - s[j - 1]) / span
+        } else {
+            0.0
+        };
+        out.push(points[j - 1].lerp(points[j], u.clamp(0.0, 1.0)));
+    }
+    out
 }
 
 /// The polyline resampled at the widest even spacing that does not exceed `spacing`.
@@ -298,7 +322,6 @@ mod tests {
     #[test]
     fn arc_integrates_to_a_circle() {
         let r = 50.0;
-        let quarter = std::f64::consts::FRAC_PI_2 * r;
         let line = ReferenceLine::integrate(
             DVec2::ZERO,
             0.0,
@@ -308,13 +331,23 @@ mod tests {
                     curvature: 1.0 / r,
                 },
                 Stretch {
-                    length: quarter - 0.5,
+                    length: 200.0,
                     curvature: 1.0 / r,
                 },
             ],
         );
-        let end = *line.points.last().unwrap();
-        assert!((end - DVec2::new(r, r)).length() < 0.2, "{end}");
+        // After the 0.5 m ramp, every point lies on one circle of radius r.
+        let centre = line.points[1] + line.normals[1] * r;
+        for p in &line.points[1..] {
+            assert!(
+                (p.distance(centre) - r).abs() < 1e-3,
+                "{}",
+                p.distance(centre)
+            );
+        }
+        let (a, b) = (line.normals[1], line.normals[line.normals.len() - 1]);
+        let turned = wrap_angle(angle_of(b) - angle_of(a));
+        assert!((turned - wrap_angle(200.0 / r)).abs() < 1e-9, "{turned}");
         let path = Path::new(&line.points);
         let mid = path.curvature_at(path.length() / 2.0);
         assert!((mid - 1.0 / r).abs() < 1e-3, "{mid}");

@@ -53,8 +53,8 @@ impl SynthConfig {
 }
 
 impl SynthConfig {
-    /// The model the shipped weights of this preset have: D = 128 backbone features, this
-    /// preset's T and N, I = 5 iterations, 8 heads, radii 2-10 m with decay 0.8.
+    /// The model the shipped weights of this preset have: D = 128 backbone features for K = 6
+    /// modes, this preset's T and N, I = 5 iterations, 8 heads, radii 2-10 m with decay 0.8.
     pub fn model_config(&self) -> ModelConfig {
         ModelConfig {
             embed_dim: crate::data::backbone::FEATURES,
@@ -65,6 +65,7 @@ impl SynthConfig {
             r_lo: 2.0,
             r_hi: 10.0,
             radius_decay: 0.8,
+            num_modes: Some(crate::data::backbone::MODES),
         }
     }
 }

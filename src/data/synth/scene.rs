@@ -13,7 +13,7 @@
 use glam::DVec2;
 
 use super::driver::{DT, Noise, Sample, SpeedPlan, StopPlan, Style, drive, safe_speed};
-use super::geometry::{Path, rotate};
+use super::geometry::{Path, Rotation};
 use super::map::{Chain, Map, MapKind, Turn, build, chain_points};
 use crate::rng::StableRng;
 use crate::scene::LanePoints;
@@ -289,16 +289,17 @@ fn assemble(
     behaviour: Behaviour,
 ) -> SynthScene {
     let now = samples[present];
+    let (into_agent, into_scene) = (Rotation::new(-now.heading), Rotation::new(psi));
     let to_agent = |p: DVec2| {
-        let q = rotate(p - now.position, -now.heading);
+        let q = into_agent.apply(p - now.position);
         [q.x, q.y]
     };
-    let to_scene = |p: DVec2| rotate(p, psi) + shift;
+    let to_scene = |p: DVec2| into_scene.apply(p) + shift;
     let origin = to_scene(now.position);
     let mut lanes = LanePoints::default();
     for lane in &map.lanes {
         for w in lane.points.windows(2) {
-            if w[0].distance(now.position) > LANE_RADIUS {
+            if w[0].distance_squared(now.position) > LANE_RADIUS * LANE_RADIUS {
                 continue;
             }
             let (p, q) = (to_scene(w[0]), to_scene(w[1]));
