@@ -102,8 +102,8 @@ fn the_set_for_a_seed_is_pinned() {
     );
 }
 
-const PINNED_ARGO1: u64 = 0xc245_0463_8029_9a9b;
-const PINNED_AV2: u64 = 0x2619_bf16_f29e_be52;
+const PINNED_ARGO1: u64 = 0xaef5_17dd_dd47_3ecf;
+const PINNED_AV2: u64 = 0x455a_41fa_c038_23f8;
 
 #[test]
 fn lanes_are_connected_and_spaced_1_to_2_m() {

@@ -15,8 +15,9 @@ pub struct DemoArgs {
     /// Horizon preset: argo1 (2 s history, 3 s future) or av2 (5 s, 6 s).
     #[arg(long, default_value_t = SynthConfig::ARGO1)]
     config: SynthConfig,
-    /// Synthetic scenes to generate and refine.
-    #[arg(long, default_value_t = 1000)]
+    /// Synthetic scenes to generate and refine (the default takes about a minute on two CPU
+    /// cores).
+    #[arg(long, default_value_t = 400)]
     scenes: usize,
     /// Seed of the scene set.
     #[arg(long, default_value_t = 2024)]
@@ -118,8 +119,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
     print!("{}", render_table(&report.rows));
     println!(
         "\nminADE/minFDE in metres over the best of {} modes; MR: minFDE > 2 m; brier-minFDE adds \
-         (1 - p_best)^2.\nMFLOPs per scene counted from the real neighbour and iteration counts \
-         (smartrefine::flops); scenes/s measured on this run.",
+         (1 - p_best)^2.\nMFLOPs per scene: refinement only, counted from the real neighbour and \
+         iteration counts (smartrefine::flops);\nscenes/s measured on this run (backbone alone: \
+         the backbone's own speed).",
         smartrefine::data::backbone::MODES
     );
     println!("\npictures:");

@@ -11,8 +11,9 @@
 //! direction of motion:
 //! 0. constant velocity; 1. accelerate at +1.5 m/s^2 (to 25 m/s at most); 2. brake at
 //! -2.5 m/s^2 to a stop; 3. constant yaw rate at the estimated rate and the current speed;
-//! 4. turn left and 5. turn right: speed eased (1.5 m/s^2) to 4-7 m/s, turning on a 15 m (left)
-//! or 10 m (right) radius until the heading has changed by 90 degrees, then straight.
+//! 4. turn left and 5. turn right: speed eased (1.5 m/s^2) towards 4-7 m/s, turning on a 15 m
+//! (left) or 10 m (right) radius, or wider where that would pass 3 m/s^2 of lateral acceleration,
+//! until the heading has changed by 90 degrees, then straight.
 //!
 //! Probabilities: softmax of fixed heuristic logits (constant velocity favoured; turning and
 //! acceleration hypotheses gain weight from the estimated yaw rate and acceleration).
@@ -188,8 +189,9 @@ fn hypotheses(k: &Kinematics, steps: usize) -> Vec<Rollout> {
     let turn = move |radius: f64, sign: f64| {
         move |v: f64, turned: f64| {
             let target = v0.clamp(4.0, 7.0);
+            // The turn's radius, widened so that lateral acceleration stays under 3 m/s^2.
             let yaw = if turned.abs() < quarter {
-                sign * v / radius
+                sign * (v / radius).min(3.0 / v.max(0.1))
             } else {
                 0.0
             };
