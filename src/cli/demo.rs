@@ -75,7 +75,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         pictures: args.pictures,
         progress: std::io::stderr().is_terminal(),
     };
-    let provenance = smartrefine::demo::provenance(&weights)?;
+    let (_, provenance) = smartrefine::demo::preflight(&options)?;
     println!(
         "smartrefine demo: {} synthetic {} scenes (seed {}), weights {}",
         args.scenes,

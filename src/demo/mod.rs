@@ -186,8 +186,9 @@ fn scene_fdes(set: &SynthSet, traj: &[f32], pi: Option<&[f32]>) -> Vec<f32> {
         .collect()
 }
 
-/// Runs the demo.
-pub fn run(options: &DemoOptions) -> Result<DemoReport> {
+/// Checks the options before anything runs: at least one scene, weights that load and fit the
+/// preset's horizon. Returns the weights and what they say about their training.
+pub fn preflight(options: &DemoOptions) -> Result<(Weights, Provenance)> {
     if options.scenes == 0 {
         return Err(Error::Input("--scenes must be at least 1".into()));
     }
@@ -204,6 +205,13 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
             if c.future_steps == 60 { "av2" } else { "argo1" }
         )));
     }
+    Ok((weights, provenance))
+}
+
+/// Runs the demo.
+pub fn run(options: &DemoOptions) -> Result<DemoReport> {
+    let (weights, provenance) = preflight(options)?;
+    let c = &weights.config;
     let iterations = c.iterations;
     let mut engine = Engine::new(weights, options.device)?;
 
