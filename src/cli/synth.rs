@@ -1,13 +1,15 @@
 //! `smartrefine synth`: a synthetic scene batch (maps, driven histories and futures, the
 //! built-in backbone's proposals, features and probabilities), written atomically.
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::Args;
 use smartrefine::Result;
 use smartrefine::data::synth::SynthConfig;
-use smartrefine::data::synthetic_set;
+use smartrefine::data::synthetic_set_with_progress;
+use smartrefine::demo::bar;
 use smartrefine::scene::write_batch;
 
 #[derive(Args)]
@@ -28,7 +30,15 @@ pub struct SynthArgs {
 
 pub fn run(args: SynthArgs) -> Result<()> {
     let started = Instant::now();
-    let set = synthetic_set(args.config, args.scenes, args.seed);
+    let progress = bar(
+        std::io::stderr().is_terminal(),
+        args.scenes as u64,
+        "generating scenes",
+    );
+    let set = synthetic_set_with_progress(args.config, args.scenes, args.seed, &mut |n| {
+        progress.set_position(n as u64)
+    });
+    progress.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     write_batch(&set.batch, &args.out)?;
     let c = args.config;

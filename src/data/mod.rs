@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::scene::SceneBatch;
 use backbone::{FEATURES, MODES, Proposals, propose};
-use synth::{SynthConfig, SynthScene, generate_scenes};
+use synth::{SynthConfig, SynthScene, generate_range};
 
 /// A synthetic scene batch with what each scene is about.
 pub struct SynthSet {
@@ -21,7 +21,26 @@ pub struct SynthSet {
 /// Scenes `0..count` of the set drawn with `seed`, with the backbone's proposals, features and
 /// probabilities, the history and the ground truth (every future step valid).
 pub fn synthetic_set(config: SynthConfig, count: usize, seed: u64) -> SynthSet {
-    let scenes = generate_scenes(config, count, seed);
+    synthetic_set_with_progress(config, count, seed, &mut |_| {})
+}
+
+/// `synthetic_set`, calling `progress` with the number of scenes generated after each block.
+pub fn synthetic_set_with_progress(
+    config: SynthConfig,
+    count: usize,
+    seed: u64,
+    progress: &mut dyn FnMut(usize),
+) -> SynthSet {
+    let mut scenes = Vec::with_capacity(count);
+    while scenes.len() < count {
+        let start = scenes.len();
+        scenes.extend(generate_range(
+            config,
+            seed,
+            start..(start + 512).min(count),
+        ));
+        progress(scenes.len());
+    }
     let mut batch = scene_batch(config, &scenes);
     batch.metadata.insert("seed".into(), seed.to_string());
     SynthSet {

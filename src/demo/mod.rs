@@ -13,7 +13,7 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::data::synth::SynthConfig;
-use crate::data::{SynthSet, propose_f32, synthetic_set};
+use crate::data::{SynthSet, propose_f32, synthetic_set_with_progress};
 use crate::engine::{Device, Engine};
 use crate::error::{Error, Result};
 use crate::flops::Work;
@@ -111,7 +111,8 @@ fn automatic_thresholds(engine: &mut Engine, set: &SynthSet) -> Result<Vec<f32>>
     Ok(thresholds)
 }
 
-fn bar(show: bool, len: u64, message: &str) -> ProgressBar {
+/// A progress bar on standard error, hidden when `show` is false.
+pub fn bar(show: bool, len: u64, message: &str) -> ProgressBar {
     if !show {
         return ProgressBar::hidden();
     }
@@ -216,8 +217,10 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
     let mut engine = Engine::new(weights, options.device)?;
 
     let started = Instant::now();
-    let generating = bar(options.progress, 1, "generating scenes");
-    let set = synthetic_set(options.config, options.scenes, options.seed);
+    let generating = bar(options.progress, options.scenes as u64, "generating scenes");
+    let set = synthetic_set_with_progress(options.config, options.scenes, options.seed, &mut |n| {
+        generating.set_position(n as u64)
+    });
     generating.finish_and_clear();
     let synth_seconds = started.elapsed().as_secs_f64();
 

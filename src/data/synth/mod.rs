@@ -11,6 +11,7 @@ pub mod map;
 mod scene;
 
 use std::fmt;
+use std::ops::Range;
 use std::str::FromStr;
 
 use rayon::prelude::*;
@@ -89,8 +90,13 @@ impl fmt::Display for SynthConfig {
 
 /// Scenes `0..count` of the set drawn with `seed`, generated in parallel.
 pub fn generate_scenes(config: SynthConfig, count: usize, seed: u64) -> Vec<SynthScene> {
-    (0..count as u64)
+    generate_range(config, seed, 0..count)
+}
+
+/// Scenes `range` of the set drawn with `seed`, generated in parallel.
+pub fn generate_range(config: SynthConfig, seed: u64, range: Range<usize>) -> Vec<SynthScene> {
+    range
         .into_par_iter()
-        .map(|i| generate(seed, i, config.history_steps, config.future_steps))
+        .map(|i| generate(seed, i as u64, config.history_steps, config.future_steps))
         .collect()
 }
