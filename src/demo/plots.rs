@@ -195,19 +195,6 @@ pub fn scene(
             .draw_series(LineSeries::new(line, color.stroke_width(2)))
             .map_err(&fail)?;
     }
-    for (m, p) in proposals.iter().enumerate() {
-        let series = chart
-            .draw_series(LineSeries::new(
-                std::iter::once((0.0, 0.0)).chain(p.iter().copied()),
-                PROPOSAL.stroke_width(1),
-            ))
-            .map_err(&fail)?;
-        if m == 0 {
-            series.label("backbone proposals").legend(|(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], PROPOSAL.stroke_width(2))
-            });
-        }
-    }
     for (m, p) in after.iter().enumerate() {
         let series = chart
             .draw_series(LineSeries::new(
@@ -218,6 +205,19 @@ pub fn scene(
         if m == 0 {
             series.label("refined").legend(|(x, y)| {
                 PathElement::new(vec![(x, y), (x + 18, y)], REFINED.stroke_width(2))
+            });
+        }
+    }
+    for (m, p) in proposals.iter().enumerate() {
+        let series = chart
+            .draw_series(LineSeries::new(
+                std::iter::once((0.0, 0.0)).chain(p.iter().copied()),
+                PROPOSAL.stroke_width(2),
+            ))
+            .map_err(&fail)?;
+        if m == 0 {
+            series.label("backbone proposals").legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], PROPOSAL.stroke_width(2))
             });
         }
     }
