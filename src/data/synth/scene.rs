@@ -152,8 +152,10 @@ fn kind_is_road(kind: MapKind) -> bool {
     matches!(kind, MapKind::StraightRoad | MapKind::CurvedRoad)
 }
 
-/// Scene `index` of the set drawn with `seed`, with `history` + `future` steps.
+/// Scene `index` of the set drawn with `seed`, with `history` (at least 1: the present) +
+/// `future` steps.
 pub fn generate(seed: u64, index: u64, history: usize, future: usize) -> SynthScene {
+    let history = history.max(1);
     let mut rng = StableRng::new(seed, index);
     let kind = rng.weighted(&[
         (MapKind::StraightRoad, 0.2),
