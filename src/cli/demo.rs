@@ -17,7 +17,7 @@ pub struct DemoArgs {
     config: SynthConfig,
     /// Synthetic scenes to generate and refine (the default takes about a minute on two CPU
     /// cores).
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 3000)]
     scenes: usize,
     /// Seed of the scene set.
     #[arg(long, default_value_t = 2024)]
