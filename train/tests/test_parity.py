@@ -1,0 +1,79 @@
+"""The model reproduces the official fixtures: f32 within 1e-5 absolute on every output tensor
+(bit-identical on the machine the fixtures were made on), f64 within 1e-4 + 1e-4 |ref|
+(the official outputs carry f32 rounding that f64 does not repeat), neighbour counts exact."""
+
+import unittest
+
+import torch
+
+from common import fixture, outputs
+
+F32_ATOL = 1e-5
+F64_ATOL, F64_RTOL = 1e-4, 1e-4
+
+
+class OfficialParity(unittest.TestCase):
+    def check(self, case: str, dtype: torch.dtype):
+        model, scenes, expected = fixture(case)
+        model = model.to(dtype)
+        with torch.no_grad():
+            out = model(scenes.to(dtype))
+        got = outputs(out)
+        for name, value in got.items():
+            ref = expected[name].double()
+            err = (value.double() - ref).abs()
+            if dtype == torch.float32:
+                limit = torch.full_like(ref, F32_ATOL)
+            else:
+                limit = F64_ATOL + F64_RTOL * ref.abs()
+            worst = int(torch.argmax(err - limit))
+            self.assertTrue(
+                bool((err <= limit).all()),
+                f"{case} {dtype} {name}: |err| {float(err.flatten()[worst]):.3e} at flat index {worst} "
+                f"over {float(limit.flatten()[worst]):.3e} (max |err| {float(err.max()):.3e})",
+            )
+        self.assertEqual(out.edges.shape, expected["edges"].shape)
+        self.assertTrue(torch.equal(out.edges.int(), expected["edges"]), f"{case} {dtype}: neighbour counts differ")
+
+    def test_argo1_f32(self):
+        self.check("argo1", torch.float32)
+
+    def test_av2_f32(self):
+        self.check("av2", torch.float32)
+
+    def test_bench32_f32(self):
+        self.check("bench32", torch.float32)
+
+    def test_argo1_f64(self):
+        self.check("argo1", torch.float64)
+
+    def test_av2_f64(self):
+        self.check("av2", torch.float64)
+
+    def test_scenes_are_independent(self):
+        """Each scene refined alone equals the same scene refined in the batch. Checked in f64:
+        in f32 the element-wise kernels round a tensor's tail differently, so a scene's last bits
+        depend on where its rows sit (about 1 ulp, up to 1.5e-5 on coordinates near 127 m)."""
+        model, scenes, _ = fixture("av2")
+        model, scenes = model.double(), scenes.to(torch.float64)
+        with torch.no_grad():
+            whole = outputs(model(scenes))
+            for s in (0, 3, 7):
+                alone = outputs(model(scenes.select([s])))
+                for name, value in alone.items():
+                    torch.testing.assert_close(value[0], whole[name][s], atol=1e-10, rtol=0, msg=f"scene {s} {name}")
+
+    def test_fewer_iterations_are_a_prefix(self):
+        model, scenes, expected = fixture("argo1")
+        with torch.no_grad():
+            out = model(scenes, iterations=2)
+        self.assertEqual(len(out.trajs), 3)
+        torch.testing.assert_close(out.trajs[-1], expected["traj_iter"][:, 2], atol=F32_ATOL, rtol=0)
+        torch.testing.assert_close(out.logits[-1], expected["pi_iter"][:, 1], atol=F32_ATOL, rtol=0)
+        self.assertTrue(torch.equal(out.edges.int(), expected["edges"][:, :2]))
+        with self.assertRaises(ValueError):
+            model(scenes, iterations=6)
+
+
+if __name__ == "__main__":
+    unittest.main()
