@@ -55,9 +55,10 @@ class EdgeEmbedding(nn.Module):
         self.module_list = nn.ModuleList([_mlp(2, hidden) for _ in range(3)])
         self.aggr_embed = nn.Sequential(nn.LayerNorm(hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.LayerNorm(hidden))
 
-    def forward(self, continuous: list, categorical: list) -> torch.Tensor:
+    def forward(self, continuous: list, categorical: torch.Tensor) -> torch.Tensor:
         """`continuous`: per input either [E, 2] features, or a pair ([R, 2] features, [E] row
-        index) for an input shared by many edges, embedded once per row and then gathered."""
+        index) for an input shared by many edges, embedded once per row and then gathered.
+        `categorical` [E, 64]: the sum of the lane-flag embeddings."""
         parts = []
         for module, c in zip(self.module_list, continuous):
             if isinstance(c, tuple):
@@ -65,9 +66,18 @@ class EdgeEmbedding(nn.Module):
                 parts.append(module(features).index_select(0, index))
             else:
                 parts.append(module(c))
-        z = torch.stack(parts).sum(dim=0)
-        z = z + torch.stack(categorical).sum(dim=0)
-        return self.aggr_embed(z)
+        # Sequential adds: bit-identical to the official stack-and-sum, without the copies.
+        z = parts[0] + parts[1] + parts[2]
+        return self.aggr_embed(z + categorical)
+
+
+def lane_kinds(scenes: SceneBatch) -> torch.Tensor:
+    """Each lane point's flag combination as one index in 0..11: (intersection * 3 + turn) * 2 +
+    traffic control."""
+    return (scenes.lane_is_intersection * 3 + scenes.lane_turn_direction) * 2 + scenes.lane_traffic_control
+
+
+_KIND_FLAGS = torch.tensor([[i, t, c] for i in range(2) for t in range(3) for c in range(2)])
 
 
 class AnchorLaneEncoder(nn.Module):
@@ -96,8 +106,15 @@ class AnchorLaneEncoder(nn.Module):
         self.turn_direction_embed = nn.Parameter(torch.zeros(3, hidden))
         self.traffic_control_embed = nn.Parameter(torch.zeros(2, hidden))
 
-    def forward(self, x, scenes: SceneBatch, edges: Edges, to_origin, rotation) -> torch.Tensor:
-        """`x` [A, 64] query states, `to_origin` [A, 2] = agent origin - anchor, `rotation`
+    def flag_table(self) -> torch.Tensor:
+        """The summed flag embedding of each of the 12 flag combinations (see `lane_kinds`),
+        added in the official order (intersection + turn) + traffic control."""
+        i, t, c = _KIND_FLAGS.unbind(-1)
+        return self.is_intersection_embed[i] + self.turn_direction_embed[t] + self.traffic_control_embed[c]
+
+    def forward(self, x, lane_vectors, lane_kind, edges: Edges, to_origin, rotation) -> torch.Tensor:
+        """`x` [A, 64] query states; `lane_vectors` [L, 2] and `lane_kind` [L] (`lane_kinds`) of
+        the batch's lane points; `to_origin` [A, 2] = agent origin - anchor; `rotation`
         [A, 2, 2] into each anchor's frame."""
         rows, hidden = x.shape
         xn = self.norm1(x)
@@ -105,16 +122,12 @@ class AnchorLaneEncoder(nn.Module):
         rot = rotation.index_select(0, dst)
         lane = self.lane_embed(
             [
-                _rotate_rows(scenes.lane_vectors.index_select(0, src), rot),
+                _rotate_rows(lane_vectors.index_select(0, src), rot),
                 _rotate_rows(edges.offset, rot),
                 # The same for every edge of an anchor: embedded per anchor, then gathered.
                 (_rotate_rows(to_origin, rotation), dst),
             ],
-            [
-                F.embedding(scenes.lane_is_intersection.index_select(0, src), self.is_intersection_embed),
-                F.embedding(scenes.lane_turn_direction.index_select(0, src), self.turn_direction_embed),
-                F.embedding(scenes.lane_traffic_control.index_select(0, src), self.traffic_control_embed),
-            ],
+            F.embedding(lane_kind.index_select(0, src), self.flag_table()),
         )
         head = hidden // self.heads
         # Per anchor, then gathered; with fewer than 3 edges the official per-edge product is
@@ -255,6 +268,7 @@ class RefinementModel(nn.Module):
         to_scene = torch.stack((torch.stack((cos, -sin), -1), torch.stack((sin, cos), -1)), -2)[scene_of_row]
         origin = scenes.agent_origin[scene_of_row]
         lane_scene = scenes.lane_scene
+        lane_kind = lane_kinds(scenes)
 
         x = self.fc_encoder[0](_to_rows(scenes.embed))
         gru, score_head = self.refine_score_decoder
@@ -278,7 +292,7 @@ class RefinementModel(nn.Module):
                 counts.append(_to_scenes(edges.counts(rows), s))
                 theta = torch.atan2(anchor[:, 1:2] - before[:, 1:2], anchor[:, 0:1] - before[:, 0:1])
                 rotation = _rotation(theta.squeeze(-1))
-                x = block(x, scenes, edges, origin - anchor, rotation)
+                x = block(x, scenes.lane_vectors, lane_kind, edges, origin - anchor, rotation)
                 loc, scale = self.refine_decoder[0](x + pos)
                 locs.append(loc)
                 scales.append(scale)

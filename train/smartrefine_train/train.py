@@ -200,7 +200,8 @@ def arguments(argv=None):
     p.add_argument("--iterations", type=int, default=5)
     p.add_argument("--dropout", type=float, default=0.1)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (at most 2 on this machine; 1 was quicker while other jobs ran)")
     p.add_argument("--max-minutes", type=float, default=0.0, help="stop training after this long (0: no limit)")
     p.add_argument("--log-every", type=int, default=50)
     p.add_argument("--export", default=None, help="write the best checkpoint as engine weights here")

@@ -11,7 +11,7 @@ FIXTURES = REPO / "tests" / "fixtures"
 if str(TRAIN_DIR) not in sys.path:
     sys.path.insert(0, str(TRAIN_DIR))
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # quickest on a shared 2-core machine; results are the same with 2
 
 from smartrefine_train.data import load_scenes  # noqa: E402
 from smartrefine_train.weights import load_model, read_safetensors  # noqa: E402

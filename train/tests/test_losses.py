@@ -32,9 +32,10 @@ def reference_loss(out, gt, valid):
             return (e * mask).sum()
 
         d = [[l2(i, k) for k in range(modes)] for i in range(iterations + 1)]
-        best = [min(range(modes), key=lambda k: float(d[i][k])) for i in range(iterations + 1)]
+        best = [min(range(modes), key=lambda k: float(d[i][k].detach())) for i in range(iterations + 1)]
         dbest = [d[i][best[i]] for i in range(iterations + 1)]
-        dmax, dmin = max(dbest, key=float), min(dbest, key=float)
+        value = lambda t: float(t.detach())
+        dmax, dmin = max(dbest, key=value), min(dbest, key=value)
         for i in range(iterations + 1):
             target = torch.clamp((dmax - dbest[i]) / (dmax - dmin + 1e-6), 0, 1)
             l1[i].append(torch.abs(out.scores[i][s, best[i]] - target))

@@ -1,0 +1,70 @@
+"""One command for one config: generate the training and validation sets with `smartrefine synth`
+(two different seeds), train on the first, select on the second, export engine weights.
+
+    python -m smartrefine_train.pipeline --config argo1 --smartrefine ../target/release/smartrefine \
+        --train-seed 1 --train-scenes 8000 --val-seed 2 --val-scenes 1000 --epochs 6 \
+        --work-dir runs/argo1 --export ../weights/argo1-synth.safetensors
+
+A set already in the work folder with the same config, seed and size is reused."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+from . import train
+from .data import load_scenes, scene_metadata
+
+
+def ensure_set(binary: str, config: str, seed: int, scenes: int, path: Path) -> None:
+    """Writes the synthetic set `path` unless a matching one is there."""
+    if path.exists():
+        meta = scene_metadata(path)
+        if meta.get("config") == config and meta.get("seed") == str(seed) and load_scenes(path).scenes == scenes:
+            print(f"reusing {path}", flush=True)
+            return
+    command = [binary, "synth", "--config", config, "--scenes", str(scenes), "--seed", str(seed), "--out", str(path)]
+    print("$ " + " ".join(command), flush=True)
+    try:
+        subprocess.run(command, check=True)
+    except FileNotFoundError as e:
+        raise SystemExit(f"cannot run {binary!r}: {e}; build the engine first (cargo build --release)") from e
+    except subprocess.CalledProcessError as e:
+        raise SystemExit(f"`{' '.join(command)}` failed with exit status {e.returncode}") from e
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", required=True, choices=["argo1", "av2"])
+    p.add_argument("--smartrefine", default="target/release/smartrefine", help="the engine's binary")
+    p.add_argument("--train-seed", type=int, required=True)
+    p.add_argument("--train-scenes", type=int, required=True)
+    p.add_argument("--val-seed", type=int, required=True)
+    p.add_argument("--val-scenes", type=int, required=True)
+    p.add_argument("--work-dir", required=True, help="data sets and the training run go here")
+    p.add_argument("--export", required=True, help="engine weights to write")
+    args, rest = p.parse_known_args(argv)
+    if args.train_seed == args.val_seed:
+        p.error("training and validation sets need different seeds")
+    work = Path(args.work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    train_path = work / f"{args.config}-train-seed{args.train_seed}.safetensors"
+    val_path = work / f"{args.config}-val-seed{args.val_seed}.safetensors"
+    ensure_set(args.smartrefine, args.config, args.train_seed, args.train_scenes, train_path)
+    ensure_set(args.smartrefine, args.config, args.val_seed, args.val_scenes, val_path)
+    train_args = train.arguments(
+        ["--config", args.config, "--train", str(train_path), "--val", str(val_path),
+         "--out-dir", str(work / "run"), "--export", args.export,
+         "--meta", "command=" + " ".join(["python -m smartrefine_train.pipeline"] + list(argv if argv is not None else sys.argv[1:]))]
+        + rest
+    )
+    summary = train.run(train_args)
+    best = summary["best"]
+    print(f"exported {args.export}: epoch {best['epoch']}, val minFDE {best['val']['refined']['min_fde']:.4f} "
+          f"(backbone {best['val']['backbone']['min_fde']:.4f}), {summary['seconds'] / 60:.1f} min", flush=True)
+
+
+if __name__ == "__main__":
+    main()
