@@ -120,19 +120,21 @@ class AnchorLaneEncoder(nn.Module):
         xn = self.norm1(x)
         src, dst = edges.src, edges.dst
         rot = rotation.index_select(0, dst)
+        # Inputs that depend only on the anchor are computed per anchor and gathered. A GEMM of 1
+        # or 2 rows rounds differently from a larger one, so with fewer than 3 edges or anchors
+        # the official per-edge products are kept.
+        per_anchor = len(edges) >= 3 and rows >= 3
+        to_origin = _rotate_rows(to_origin, rotation)
         lane = self.lane_embed(
             [
                 _rotate_rows(lane_vectors.index_select(0, src), rot),
                 _rotate_rows(edges.offset, rot),
-                # The same for every edge of an anchor: embedded per anchor, then gathered.
-                (_rotate_rows(to_origin, rotation), dst),
+                (to_origin, dst) if per_anchor else to_origin.index_select(0, dst),
             ],
             F.embedding(lane_kind.index_select(0, src), self.flag_table()),
         )
         head = hidden // self.heads
-        # Per anchor, then gathered; with fewer than 3 edges the official per-edge product is
-        # kept, since a GEMM of 1 or 2 rows rounds differently from a larger one.
-        if len(edges) >= 3:
+        if per_anchor:
             query = self.lin_q(xn).index_select(0, dst)
         else:
             query = self.lin_q(xn.index_select(0, dst))

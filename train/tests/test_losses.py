@@ -79,7 +79,7 @@ class LossMatchesText(unittest.TestCase):
         parts = refinement_loss(out, self.gt, self.valid)
         total, reg, cls, score = reference_loss(out, self.gt, self.valid)
         for a, b in ((parts.total, total), (parts.regression, reg), (parts.classification, cls), (parts.score, score)):
-            self.assertAlmostEqual(float(a), float(b), places=10)
+            self.assertAlmostEqual(float(a.detach()), float(b.detach()), places=10)
         g_ours = self.grads(parts.total)
         out = self.model(self.scenes)
         g_ref = self.grads(reference_loss(out, self.gt, self.valid)[0])

@@ -63,6 +63,32 @@ class OfficialParity(unittest.TestCase):
                 for name, value in alone.items():
                     torch.testing.assert_close(value[0], whole[name][s], atol=1e-10, rtol=0, msg=f"scene {s} {name}")
 
+    def test_few_edges(self):
+        """Batches that retrieve 1 or 2 lane points (the per-edge branch) agree with f64."""
+        model, scenes, _ = fixture("argo1")
+        b = scenes.select([0])
+        b.traj[0, 1:] = -b.traj[0, 0]  # the other modes run backwards, far from mode 0's anchors
+        heading, origin = float(b.agent_heading[0]), b.agent_origin[0]
+        c, s = torch.cos(torch.tensor(heading)), torch.sin(torch.tensor(heading))
+        y = b.traj[0, 0, model.config.segment_end(0)]
+        anchor = origin + torch.stack((c * y[0] - s * y[1], s * y[0] + c * y[1]))
+        self.assertGreater(float(y.norm()), 10.0)
+        for keep in (1, 2):
+            near = torch.norm(b.lane_positions - anchor, dim=-1).argsort()[:keep]
+            few = b.select([0])
+            for name in ("lane_positions", "lane_vectors", "lane_is_intersection", "lane_turn_direction",
+                         "lane_traffic_control"):
+                setattr(few, name, getattr(b, name)[near])
+            few.lane_offsets = torch.tensor([0, keep])
+            with torch.no_grad():
+                f32 = model(few)
+                f64 = model.double()(few.to(torch.float64))
+                model.float()
+            self.assertEqual(int(f32.edges[0, 0, 0].sum()), keep, "iteration 0, segment 0")
+            self.assertTrue(torch.equal(f32.edges, f64.edges))
+            for name, value in outputs(f64).items():
+                torch.testing.assert_close(outputs(f32)[name].double(), value, atol=1e-4, rtol=1e-4, msg=f"{keep} {name}")
+
     def test_fewer_iterations_are_a_prefix(self):
         model, scenes, expected = fixture("argo1")
         with torch.no_grad():
