@@ -7,8 +7,12 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use smartrefine::Result;
 use smartrefine::data::synth::SynthConfig;
-use smartrefine::demo::{DemoOptions, Provenance, render_table, run as run_demo};
+use smartrefine::demo::{
+    DemoOptions, Provenance, render_table, render_transitions, run as run_demo,
+};
 use smartrefine::engine::Device;
+use smartrefine::schedule::ScoreReduce;
+use smartrefine::tensor_file::TensorFile;
 
 #[derive(Args)]
 pub struct DemoArgs {
@@ -34,6 +38,10 @@ pub struct DemoArgs {
     /// quality scores.
     #[arg(long, value_delimiter = ',')]
     threshold: Vec<f32>,
+    /// Score reductions for the adaptive rows (comma-separated: mean, max, min); each threshold
+    /// runs with each.
+    #[arg(long, value_delimiter = ',', default_value = "mean")]
+    score_reduce: Vec<ScoreReduce>,
     /// Folder for the pictures.
     #[arg(long, default_value = "smartrefine-demo")]
     out: PathBuf,
@@ -59,6 +67,34 @@ fn default_weights(config: SynthConfig) -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(format!("weights/{config}-untrained.safetensors")))
 }
 
+/// What trained weights say about their training: data, and validation minFDE against the
+/// backbone's.
+fn trained_note(weights: &Path) -> Result<String> {
+    let file = TensorFile::open(weights)?;
+    let meta = file.metadata();
+    let get = |key: &str| meta.get(key).map(String::as_str).unwrap_or("?");
+    let number = |key: &str| meta.get(key).and_then(|v| v.parse::<f64>().ok());
+    let mut note = format!(
+        "\nthese weights are TRAINED on synthetic {} scenes ({} scenes, seed {}; validated on {} \
+         scenes, seed {})",
+        get("config"),
+        get("train_scenes"),
+        get("train_seed"),
+        get("val_scenes"),
+        get("val_seed")
+    );
+    if let (Some(refined), Some(backbone)) = (
+        number("val_refined_min_fde"),
+        number("val_backbone_min_fde"),
+    ) {
+        note.push_str(&format!(
+            ";\nvalidation minFDE {refined:.3} m against the backbone's {backbone:.3} m"
+        ));
+    }
+    note.push_str(". This demo's scenes come from another seed.\n");
+    Ok(note)
+}
+
 pub fn run(args: DemoArgs) -> Result<()> {
     let weights = args
         .weights
@@ -71,6 +107,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         weights: weights.clone(),
         device: args.device,
         thresholds: args.threshold.clone(),
+        reductions: args.score_reduce.clone(),
         out_dir: args.out.clone(),
         pictures: args.pictures,
         progress: std::io::stderr().is_terminal(),
@@ -97,7 +134,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
              numbers accordingly.\n",
             weights.display()
         ),
-        Provenance::Trained => {}
+        Provenance::Trained => println!("{}", trained_note(&weights)?),
     }
     let report = run_demo(&options)?;
     println!("device: {}", report.device);
@@ -124,6 +161,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
          the backbone's own speed).",
         smartrefine::data::backbone::MODES
     );
+    println!(
+        "\nwhat each iteration of a fixed run does (the paper's Fig. 5): scenes by best-mode FDE, \
+         trajectories by their own FDE,\nchanges beyond 1 cm; the last columns: scenes whose \
+         quality score fell (held) at that iteration, and how many of them got worse:\n"
+    );
+    print!("{}", render_transitions(&report.transitions));
     println!("\npictures:");
     for p in &report.pictures {
         println!("  {}", p.display());

@@ -4,6 +4,7 @@
 //!
 //! `table` formats the results, `plots` draws the pictures; this file runs the experiment.
 
+mod iterations;
 mod plots;
 mod table;
 
@@ -20,9 +21,10 @@ use crate::flops::Work;
 use crate::metrics::{Metrics, evaluate, probabilities, scene_errors};
 use crate::model::Weights;
 use crate::scene::RefineOutput;
-use crate::schedule::Policy;
+use crate::schedule::{Policy, ScoreReduce};
 use crate::tensor_file::{FileError, TensorFile};
 
+pub use iterations::{Transition, render_transitions, transitions};
 pub use table::render_table;
 
 /// Scenes refined per engine call; the progress bar moves once per chunk.
@@ -40,6 +42,8 @@ pub struct DemoOptions {
     /// set's initial (mean) quality scores, so that each row skips a different share of scenes
     /// whatever the weights.
     pub thresholds: Vec<f32>,
+    /// Score reductions for the adaptive rows: every threshold runs with each.
+    pub reductions: Vec<ScoreReduce>,
     pub out_dir: PathBuf,
     /// Scene pictures to draw.
     pub pictures: usize,
@@ -85,6 +89,8 @@ pub struct DemoReport {
     /// The adaptive thresholds run, and whether they were chosen from the scores.
     pub thresholds: Vec<f32>,
     pub automatic_thresholds: bool,
+    /// What each fixed iteration does compared with the one before (the paper's Fig. 5).
+    pub transitions: Vec<Transition>,
     /// Scenes per second of the generator (maps, driving and backbone together).
     pub synth_scenes_per_second: f64,
 }
@@ -246,7 +252,13 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
     } else {
         options.thresholds.clone()
     };
-    let runs = (iterations + thresholds.len()) as u64 * set.batch.scenes() as u64;
+    let reductions = if options.reductions.is_empty() {
+        vec![ScoreReduce::Mean]
+    } else {
+        options.reductions.clone()
+    };
+    let adaptive_runs = thresholds.len() * reductions.len();
+    let runs = (iterations + adaptive_runs) as u64 * set.batch.scenes() as u64;
     let progress = bar(options.progress, runs, "refining");
     let mut fixed = Vec::with_capacity(iterations);
     for n in 1..=iterations {
@@ -258,19 +270,24 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
         rows.push(row(format!("fixed {n}"), &set, &out, &engine, seconds)?);
         fixed.push(out);
     }
-    let mut adaptive = Vec::with_capacity(thresholds.len());
-    for &threshold in &thresholds {
-        progress.set_message(format!("adaptive, threshold {threshold}"));
-        let policy = Policy::adaptive(threshold, iterations);
-        let (out, seconds) = timed_refine(&mut engine, &set, &policy, &progress)?;
-        rows.push(row(
-            format!("adaptive {threshold}"),
-            &set,
-            &out,
-            &engine,
-            seconds,
-        )?);
-        adaptive.push((threshold, out));
+    let mut adaptive = Vec::with_capacity(adaptive_runs);
+    for &reduce in &reductions {
+        for &threshold in &thresholds {
+            progress.set_message(format!("adaptive, threshold {threshold} {reduce}"));
+            let policy = Policy {
+                reduce,
+                ..Policy::adaptive(threshold, iterations)
+            };
+            let (out, seconds) = timed_refine(&mut engine, &set, &policy, &progress)?;
+            rows.push(row(
+                format!("adaptive {threshold} {reduce}"),
+                &set,
+                &out,
+                &engine,
+                seconds,
+            )?);
+            adaptive.push((threshold, reduce, out));
+        }
     }
     progress.finish_and_clear();
 
@@ -291,12 +308,12 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
         let path = options.out_dir.join(format!("scene-{scene:04}.svg"));
         let chosen = adaptive
             .first()
-            .map(|(t, o)| format!("adaptive {t} would run {}", o.iterations[scene]));
+            .map(|(t, r, o)| format!("adaptive {t} {r} would run {}", o.iterations[scene]));
         plots::scene(&path, &set, scene, last_fixed, chosen.as_deref())?;
         pictures.push(path);
     }
     let path = options.out_dir.join("accuracy-vs-iterations.svg");
-    plots::accuracy_vs_iterations(&path, &rows, thresholds.len())?;
+    plots::accuracy_vs_iterations(&path, &rows, adaptive_runs)?;
     pictures.push(path);
     let path = options.out_dir.join("quality-scores.svg");
     plots::quality_scores(&path, last_fixed, &fdes)?;
@@ -310,6 +327,7 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
         pictures,
         thresholds,
         automatic_thresholds: automatic,
+        transitions: transitions(&set, &fixed),
         synth_scenes_per_second: set.batch.scenes() as f64 / synth_seconds.max(1e-9),
     })
 }

@@ -91,13 +91,14 @@ class SceneBatch:
         return SceneBatch(**out)
 
     def minibatches(
-        self, batch_size: int, generator: Optional[torch.Generator] = None, shuffle: bool = True
+        self, batch_size: int, generator: Optional[torch.Generator] = None, shuffle: bool = True, start: int = 0
     ) -> Iterator["SceneBatch"]:
-        """Sub-batches of `batch_size` scenes covering every scene once (the last may be smaller)."""
+        """Sub-batches of `batch_size` scenes covering every scene once (the last may be smaller),
+        from the `start`-th sub-batch on (the order is drawn in full either way)."""
         if batch_size < 1:
             raise ValueError("batch_size must be at least 1")
         order = torch.randperm(self.scenes, generator=generator) if shuffle else torch.arange(self.scenes)
-        for start in range(0, self.scenes, batch_size):
+        for start in range(start * batch_size, self.scenes, batch_size):
             yield self.select(order[start : start + batch_size])
 
 

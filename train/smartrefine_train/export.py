@@ -1,6 +1,7 @@
 """Exporting a training checkpoint as engine weights: every parameter under its official name,
-plus metadata strings: r_lo, r_hi, radius_decay, num_heads (read by the engine), and the
-provenance (config, data files and seeds, commit, training settings, validation metrics).
+plus metadata strings: r_lo, r_hi, radius_decay, num_heads, num_modes (read by the engine),
+`trained` = "true" (read by the demo), and the provenance (config, data files and seeds, commit,
+training settings, validation metrics).
 
     python -m smartrefine_train.export --checkpoint runs/argo1/best.pt \
         --out weights/argo1-synth.safetensors [--meta KEY=VALUE ...]
@@ -46,9 +47,13 @@ def _data_provenance(path: str, role: str) -> dict:
 
 def checkpoint_metadata(payload: dict) -> dict:
     record = payload.get("record", {})
-    meta = {"config": payload.get("config_name", ""), "commit": source_commit()}
+    meta = {"config": payload.get("config_name", ""), "commit": source_commit(), "trained": "true"}
+    if "num_modes" in payload.get("config", {}):
+        meta["num_modes"] = str(payload["config"]["num_modes"])
     meta.update(_data_provenance(payload.get("train_file", ""), "train"))
     meta.update(_data_provenance(payload.get("val_file", ""), "val"))
+    for key, value in payload.get("sizes", {}).items():
+        meta[key] = str(value)
     meta["training"] = json.dumps({**payload.get("hyper", {}), "epoch": record.get("epoch"), "step": record.get("step")})
     val = record.get("val", {})
     for group in ("refined", "backbone"):

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 
 from .config import HIDDEN, RefineConfig
 from .data import SceneBatch
-from .retrieval import Edges, radius_edges, scatter_sum, segment_softmax
+from .retrieval import Edges, LaneBlocks, radius_edges, scatter_sum, segment_softmax
 
 
 def _mlp(inputs: int, outputs: int, hidden: int = HIDDEN) -> nn.Sequential:
@@ -204,9 +204,11 @@ class RefineOutput:
 
 
 class RefinementModel(nn.Module):
-    def __init__(self, config: RefineConfig):
+    def __init__(self, config: RefineConfig, prefilter: bool = True):
         super().__init__()
         self.config = config
+        # Retrieval skips lane blocks far from every anchor (same edges; see `retrieval`).
+        self.prefilter = prefilter
         c = config
         self.fc_encoder = nn.Sequential(nn.Linear(c.embed_dim, HIDDEN))
         self.target_al_encoder = nn.Sequential(
@@ -271,6 +273,7 @@ class RefinementModel(nn.Module):
         origin = scenes.agent_origin[scene_of_row]
         lane_scene = scenes.lane_scene
         lane_kind = lane_kinds(scenes)
+        blocks = LaneBlocks.of(scenes.lane_positions, scenes.lane_offsets) if self.prefilter else None
 
         x = self.fc_encoder[0](_to_rows(scenes.embed))
         gru, score_head = self.refine_score_decoder
@@ -290,7 +293,9 @@ class RefinementModel(nn.Module):
             for seg, block in enumerate(self.target_al_encoder):
                 end = c.segment_end(seg)
                 anchor, before = scene_traj[:, end], scene_traj[:, end - 1]
-                edges = radius_edges(scenes.lane_positions, lane_scene, _to_scenes(anchor, s), _to_scenes(radius, s))
+                edges = radius_edges(
+                    scenes.lane_positions, lane_scene, _to_scenes(anchor, s), _to_scenes(radius, s), blocks
+                )
                 counts.append(_to_scenes(edges.counts(rows), s))
                 theta = torch.atan2(anchor[:, 1:2] - before[:, 1:2], anchor[:, 0:1] - before[:, 0:1])
                 rotation = _rotation(theta.squeeze(-1))

@@ -5,7 +5,9 @@
         --train-seed 1 --train-scenes 8000 --val-seed 2 --val-scenes 1000 --epochs 6 \
         --work-dir runs/argo1 --export ../weights/argo1-synth.safetensors
 
-A set already in the work folder with the same config, seed and size is reused."""
+A set already in the work folder with the same config, seed and size is reused, and training
+resumes from the run folder's `resume.pt` when there is one: after an interruption, the same
+command carries on where the run stopped."""
 
 from __future__ import annotations
 
@@ -56,7 +58,7 @@ def main(argv=None) -> None:
     ensure_set(args.smartrefine, args.config, args.val_seed, args.val_scenes, val_path)
     train_args = train.arguments(
         ["--config", args.config, "--train", str(train_path), "--val", str(val_path),
-         "--out-dir", str(work / "run"), "--export", args.export,
+         "--out-dir", str(work / "run"), "--export", args.export, "--resume",
          "--meta", "command=" + " ".join(["python -m smartrefine_train.pipeline"] + list(argv if argv is not None else sys.argv[1:]))]
         + rest
     )

@@ -94,7 +94,15 @@ def require_gt(scenes: SceneBatch, what: str) -> None:
         raise ValueError(f"the {what} scenes have no ground truth (`gt`), so nothing can be learned or scored")
 
 
+HYPER = ("epochs", "batch_size", "lr", "weight_decay", "seed", "iterations", "dropout")
+"""The settings a resumed run must share with the run it continues."""
+
+
 def run(args) -> dict:
+    """Trains, validating after every epoch (and every `--val-every` steps); keeps `best.pt`
+    (best validation minFDE) and `last.pt`. Every `--checkpoint-minutes` of training and after every epoch it writes
+    `resume.pt` (model, optimiser, schedule, random states, position in the epoch, the log so
+    far); with `--resume` a run continues from there exactly as if it had not stopped."""
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     out_dir = Path(args.out_dir)
@@ -109,54 +117,99 @@ def run(args) -> dict:
     total_steps = steps_per_epoch * args.epochs
     scheduler = cosine_schedule(optimizer, total_steps)
     generator = torch.Generator().manual_seed(args.seed)
+    sizes = {"train_scenes": train_scenes.scenes, "val_scenes": val_scenes.scenes, "steps_planned": total_steps}
 
-    log_path = out_dir / "log.jsonl"
-    log = open(log_path, "a")
-    best = None
-    started = time.monotonic()
-    step = 0
-    stopped_early = False
-    for epoch in range(args.epochs):
-        epoch_start = time.monotonic()
-        sums, count = {}, 0
-        for batch in train_scenes.minibatches(args.batch_size, generator=generator):
-            parts = train_step(model, batch, optimizer, scheduler)
-            step += 1
-            count += 1
-            for k, v in parts.items():
-                sums[k] = sums.get(k, 0.0) + v
-            if args.log_every and step % args.log_every == 0:
-                print(f"epoch {epoch} step {step}/{total_steps} loss {parts['total']:.4f} "
-                      f"({time.monotonic() - started:.0f} s)", flush=True)
-            if args.max_minutes and time.monotonic() - started > args.max_minutes * 60:
-                stopped_early = True
-                break
-        train_seconds = time.monotonic() - epoch_start
+    state = {"epoch": 0, "batch": 0, "step": 0, "seconds": 0.0, "records": [], "best": None,
+             "sums": {}, "count": 0, "interval_start": 0.0, "epoch_seconds": 0.0,
+             "epoch_generator": generator.get_state()}
+    resume_path = out_dir / "resume.pt"
+    if args.resume and resume_path.exists():
+        state = load_resume(resume_path, args, model, optimizer, scheduler)
+        print(f"resuming {resume_path}: epoch {state['epoch']}, step {state['step']}/{total_steps}, "
+              f"{state['seconds'] / 60:.1f} min trained", flush=True)
+    (out_dir / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in state["records"]))
+
+    def save_resume():
+        payload = {**state, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                   "scheduler": scheduler.state_dict(), "torch_rng": torch.get_rng_state(),
+                   "hyper": {k: getattr(args, k) for k in HYPER}, "train_file": str(args.train),
+                   "val_file": str(args.val)}
+        atomic_save(payload, resume_path)
+
+    def validation_point(partial: bool) -> None:
+        """Validates, logs a record (train losses since the last one) and keeps the best."""
         metrics = validate(model, val_scenes, iterations=None)
+        count = state["count"]
+        seconds = state["seconds"] - state["interval_start"]
         record = {
-            "epoch": epoch,
-            "step": step,
+            "epoch": state["epoch"],
+            "step": state["step"],
             "lr": scheduler.get_last_lr()[0],
-            "train": {k: v / max(count, 1) for k, v in sums.items()},
-            "train_seconds": train_seconds,
-            "steps_per_second": count / max(train_seconds, 1e-9),
+            "train": {k: v / max(count, 1) for k, v in state["sums"].items()},
+            "train_seconds": seconds,
+            "total_seconds": state["seconds"],
+            "steps_per_second": count / max(seconds, 1e-9),
             "val": metrics,
         }
-        log.write(json.dumps(record) + "\n")
-        log.flush()
-        print(f"epoch {epoch}: train loss {record['train'].get('total', float('nan')):.4f}, "
+        if partial:
+            record["partial"] = True
+        state["records"].append(record)
+        state.update(sums={}, count=0, interval_start=state["seconds"])
+        with open(out_dir / "log.jsonl", "a") as log:
+            log.write(json.dumps(record) + "\n")
+        print(f"epoch {record['epoch']} step {record['step']}{' (partial)' if partial else ''}: train loss "
+              f"{record['train'].get('total', float('nan')):.4f}, "
               f"val minFDE {metrics['refined']['min_fde']:.4f} (backbone {metrics['backbone']['min_fde']:.4f}), "
               f"{record['steps_per_second']:.2f} steps/s", flush=True)
-        if best is None or metrics["refined"]["min_fde"] < best["val"]["refined"]["min_fde"]:
-            best = record
-            save_checkpoint(out_dir / "best.pt", model, args, record)
+        if state["best"] is None or metrics["refined"]["min_fde"] < state["best"]["val"]["refined"]["min_fde"]:
+            state["best"] = record
+            save_checkpoint(out_dir / "best.pt", model, args, record, sizes)
+
+    stopped_early = False
+    last_save = time.monotonic()
+    while state["epoch"] < args.epochs:
+        epoch = state["epoch"]
+        generator.set_state(state["epoch_generator"])
+        resumed_at = time.monotonic() - state["epoch_seconds"]
+        seconds_before = state["seconds"] - state["epoch_seconds"]
+        for batch in train_scenes.minibatches(args.batch_size, generator=generator, start=state["batch"]):
+            parts = train_step(model, batch, optimizer, scheduler)
+            state["step"] += 1
+            state["batch"] += 1
+            state["count"] += 1
+            for k, v in parts.items():
+                state["sums"][k] = state["sums"].get(k, 0.0) + v
+            state["epoch_seconds"] = time.monotonic() - resumed_at
+            state["seconds"] = seconds_before + state["epoch_seconds"]
+            if args.log_every and state["step"] % args.log_every == 0:
+                print(f"epoch {epoch} step {state['step']}/{total_steps} loss {parts['total']:.4f} "
+                      f"({state['seconds']:.0f} s)", flush=True)
+            if (args.max_minutes and state["seconds"] > args.max_minutes * 60) or (
+                args.max_steps and state["step"] >= args.max_steps
+            ):
+                stopped_early = True
+                break
+            if args.val_every and state["step"] % args.val_every == 0 and state["batch"] < steps_per_epoch:
+                validation_point(partial=False)
+                save_resume()
+                last_save = time.monotonic()
+            elif args.checkpoint_minutes and time.monotonic() - last_save > args.checkpoint_minutes * 60:
+                save_resume()
+                last_save = time.monotonic()
+        validation_point(partial=stopped_early)
         if stopped_early:
-            print(f"stopped after {args.max_minutes} minutes, inside epoch {epoch}", flush=True)
+            # The position inside the epoch stays, so that --resume carries on from here.
+            save_resume()
+            print(f"stopped inside epoch {epoch} at step {state['step']} (--max-minutes {args.max_minutes}, "
+                  f"--max-steps {args.max_steps}); --resume continues", flush=True)
             break
-    save_checkpoint(out_dir / "last.pt", model, args, record)
-    log.close()
-    summary = {"best": best, "last": record, "stopped_early": stopped_early, "steps": step,
-               "total_steps_planned": total_steps, "seconds": time.monotonic() - started}
+        state.update(epoch=epoch + 1, batch=0, epoch_seconds=0.0, epoch_generator=generator.get_state())
+        save_resume()
+        last_save = time.monotonic()
+    record = state["records"][-1]
+    save_checkpoint(out_dir / "last.pt", model, args, record, sizes)
+    summary = {"best": state["best"], "last": record, "stopped_early": stopped_early, "steps": state["step"],
+               "total_steps_planned": total_steps, "seconds": state["seconds"]}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     if args.export:
         from .export import export_checkpoint
@@ -165,19 +218,42 @@ def run(args) -> dict:
     return summary
 
 
-def save_checkpoint(path: Path, model: RefinementModel, args, record: dict) -> None:
+def load_resume(path: Path, args, model, optimizer, scheduler) -> dict:
+    """Restores a `resume.pt` into the model, optimiser and schedule; returns the loop state."""
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    hyper = {k: getattr(args, k) for k in HYPER}
+    if payload["hyper"] != hyper:
+        raise SystemExit(f"{path} was written with {payload['hyper']}, this run has {hyper}; "
+                         "use another --out-dir or the same settings")
+    for key, now in (("train_file", str(args.train)), ("val_file", str(args.val))):
+        if Path(payload[key]).resolve() != Path(now).resolve():
+            raise SystemExit(f"{path} trained on {payload[key]}, this run on {now}")
+    model.load_state_dict(payload["model"])
+    optimizer.load_state_dict(payload["optimizer"])
+    scheduler.load_state_dict(payload["scheduler"])
+    torch.set_rng_state(payload["torch_rng"])
+    return {k: payload[k] for k in ("epoch", "batch", "step", "seconds", "records", "best", "sums", "count",
+                                    "interval_start", "epoch_seconds", "epoch_generator")}
+
+
+def atomic_save(payload, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def save_checkpoint(path: Path, model: RefinementModel, args, record: dict, sizes: dict | None = None) -> None:
     payload = {
+        "sizes": sizes or {},
         "state_dict": model.state_dict(),
         "config": model.config.to_dict(),
         "config_name": args.config,
         "train_file": str(args.train),
         "val_file": str(args.val),
-        "hyper": {k: getattr(args, k) for k in ("epochs", "batch_size", "lr", "weight_decay", "seed", "iterations", "dropout")},
+        "hyper": {k: getattr(args, k) for k in HYPER},
         "record": record,
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    atomic_save(payload, path)
 
 
 def parse_meta(text: str) -> tuple[str, str]:
@@ -204,6 +280,13 @@ def arguments(argv=None):
                    help="torch threads (at most 2 on this machine; 1 was quicker while other jobs ran)")
     p.add_argument("--max-minutes", type=float, default=0.0, help="stop training after this long (0: no limit)")
     p.add_argument("--log-every", type=int, default=50)
+    p.add_argument("--checkpoint-minutes", type=float, default=5.0,
+                   help="write resume.pt after this much training (and after every epoch); 0: only after epochs")
+    p.add_argument("--val-every", type=int, default=0,
+                   help="validate every this many steps as well as after every epoch (0: after epochs only)")
+    p.add_argument("--max-steps", type=int, default=0,
+                   help="stop after this many steps in all (0: no limit); the schedule still spans --epochs")
+    p.add_argument("--resume", action="store_true", help="continue from OUT_DIR/resume.pt when it is there")
     p.add_argument("--export", default=None, help="write the best checkpoint as engine weights here")
     p.add_argument("--meta", type=parse_meta, action="append", help="extra KEY=VALUE metadata for the export")
     return p.parse_args(argv)

@@ -53,13 +53,46 @@ class TrainAndExport(unittest.TestCase):
                 self.assertEqual(exported[name].shape, official[name].shape, name)
                 self.assertEqual(exported[name].dtype, torch.float32)
             for key, value in {"r_lo": "2", "r_hi": "10", "radius_decay": "0.8", "num_heads": "8",
-                               "config": "argo1", "train_seed": "11", "val_seed": "12", "note": "test"}.items():
+                               "config": "argo1", "train_seed": "11", "val_seed": "12", "note": "test",
+                               "trained": "true", "num_modes": "6"}.items():
                 self.assertEqual(meta.get(key), value, key)
             self.assertTrue(meta["commit"])
             best = summary["best"]["val"]["refined"]["min_fde"]
             self.assertAlmostEqual(float(meta["val_refined_min_fde"]), best, places=9)
             self.assertIn("val_backbone_min_fde", meta)
             self.assertEqual(model.config.future_steps, 30)
+
+    def test_interrupted_run_resumes_exactly(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            tensors, _ = read_safetensors(FIXTURES / "argo1.scenes.safetensors")
+            save_file(tensors, str(tmp / "train.safetensors"), metadata={"seed": "11", "config": "argo1"})
+            save_file(tensors, str(tmp / "val.safetensors"), metadata={"seed": "12", "config": "argo1"})
+
+            def arguments(out, *extra):
+                return train.arguments([
+                    "--config", "argo1", "--train", str(tmp / "train.safetensors"),
+                    "--val", str(tmp / "val.safetensors"), "--out-dir", str(tmp / out), "--epochs", "2",
+                    "--batch-size", "3", "--log-every", "0", *extra,
+                ])
+
+            whole = train.run(arguments("whole", "--val-every", "2"))
+            # Stopped inside the first epoch (as an interruption would), then resumed twice.
+            first = train.run(arguments("parts", "--val-every", "2", "--max-steps", "2"))
+            self.assertTrue(first["stopped_early"])
+            self.assertEqual(first["steps"], 2)
+            second = train.run(arguments("parts", "--val-every", "2", "--resume", "--max-steps", "4"))
+            self.assertEqual(second["steps"], 4)
+            third = train.run(arguments("parts", "--val-every", "2", "--resume"))
+            self.assertEqual((whole["steps"], third["steps"]), (6, 6))
+            a = torch.load(tmp / "whole" / "last.pt", weights_only=True)["state_dict"]
+            b = torch.load(tmp / "parts" / "last.pt", weights_only=True)["state_dict"]
+            for name in a:
+                self.assertTrue(torch.equal(a[name], b[name]), f"{name} differs after resuming")
+            self.assertEqual(whole["last"]["val"], third["last"]["val"])
+            # Different settings do not resume silently.
+            with self.assertRaises(SystemExit):
+                train.run(arguments("parts", "--resume", "--lr", "1e-3"))
 
 
 class ConvertCheckpoint(unittest.TestCase):
