@@ -48,6 +48,7 @@ def _data_provenance(path: str, role: str) -> dict:
 def checkpoint_metadata(payload: dict) -> dict:
     record = payload.get("record", {})
     meta = {"config": payload.get("config_name", ""), "commit": source_commit(), "trained": "true"}
+    # A checkpoint names the commit it was trained at (in `sizes`, below); that one wins.
     if "num_modes" in payload.get("config", {}):
         meta["num_modes"] = str(payload["config"]["num_modes"])
     meta.update(_data_provenance(payload.get("train_file", ""), "train"))

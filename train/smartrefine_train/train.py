@@ -117,7 +117,11 @@ def run(args) -> dict:
     total_steps = steps_per_epoch * args.epochs
     scheduler = cosine_schedule(optimizer, total_steps)
     generator = torch.Generator().manual_seed(args.seed)
-    sizes = {"train_scenes": train_scenes.scenes, "val_scenes": val_scenes.scenes, "steps_planned": total_steps}
+    from .export import source_commit
+
+    # The commit of the code that trains (exported as `commit`, however late the export runs).
+    sizes = {"train_scenes": train_scenes.scenes, "val_scenes": val_scenes.scenes, "steps_planned": total_steps,
+             "commit": source_commit()}
 
     state = {"epoch": 0, "batch": 0, "step": 0, "seconds": 0.0, "records": [], "best": None,
              "sums": {}, "count": 0, "interval_start": 0.0, "epoch_seconds": 0.0,
