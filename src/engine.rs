@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use crate::cpu::CpuBackend;
 use crate::error::{Error, Result};
+use crate::gpu::{AdapterRequirement, GpuBackend, adapter};
 use crate::model::{ModelConfig, Weights};
 use crate::scene::{RefineOutput, SceneBatch};
 use crate::schedule::{Backend, Policy, refine};
@@ -15,7 +16,7 @@ use crate::schedule::{Backend, Policy, refine};
 pub enum Device {
     Cpu,
     Gpu,
-    /// A hardware GPU when there is one, else the fastest path on this machine.
+    /// A hardware GPU (discrete or integrated) when there is one, else the CPU path.
     #[default]
     Auto,
 }
@@ -53,12 +54,9 @@ impl Engine {
     pub fn new(weights: Weights, device: Device) -> Result<Self> {
         let weights = Arc::new(weights);
         let backend: Box<dyn Backend> = match device {
-            Device::Cpu | Device::Auto => Box::new(CpuBackend::new(weights.clone())),
-            Device::Gpu => {
-                return Err(Error::Device(
-                    "the GPU path is not built yet; use --device cpu".into(),
-                ));
-            }
+            Device::Cpu => Box::new(CpuBackend::new(weights.clone())),
+            Device::Gpu => Box::new(GpuBackend::new(weights.clone(), AdapterRequirement::Any)?),
+            Device::Auto => auto_backend(&weights),
         };
         Ok(Self { weights, backend })
     }
@@ -88,4 +86,20 @@ impl Engine {
             .map_err(|p| Error::Input(format!("scene batch: {p}")))?;
         refine(self.backend.as_mut(), &self.weights.config, batch, policy)
     }
+}
+
+/// Whether `--device auto` takes a GPU on this machine: the hardware adapter it would open.
+pub fn auto_adapter() -> Option<adapter::AdapterSummary> {
+    let found = adapter::list();
+    adapter::choose(&found, AdapterRequirement::Hardware).map(|i| found[i].clone())
+}
+
+/// A hardware GPU when one exists and opens; the CPU reference otherwise.
+fn auto_backend(weights: &Arc<Weights>) -> Box<dyn Backend> {
+    if auto_adapter().is_some() {
+        if let Ok(gpu) = GpuBackend::new(weights.clone(), AdapterRequirement::Hardware) {
+            return Box::new(gpu);
+        }
+    }
+    Box::new(CpuBackend::new(weights.clone()))
 }

@@ -8,6 +8,7 @@
 pub mod cpu;
 pub mod engine;
 pub mod error;
+pub mod gpu;
 pub mod metrics;
 pub mod model;
 pub mod scene;

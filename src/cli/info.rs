@@ -1,9 +1,12 @@
-//! `smartrefine info`: what a weight file holds.
+//! `smartrefine info`: the compute adapters found and which one `--device auto` takes, and what
+//! a weight file holds.
 
 use std::path::PathBuf;
 
 use clap::Args;
 use smartrefine::Result;
+use smartrefine::engine::auto_adapter;
+use smartrefine::gpu::adapter;
 use smartrefine::model::Weights;
 
 #[derive(Args)]
@@ -14,6 +17,7 @@ pub struct InfoArgs {
 }
 
 pub fn run(args: InfoArgs) -> Result<()> {
+    print_devices();
     if let Some(path) = &args.weights {
         let w = Weights::load(path)?;
         let c = &w.config;
@@ -36,4 +40,23 @@ pub fn run(args: InfoArgs) -> Result<()> {
         println!("parameters       {}", w.parameter_count());
     }
     Ok(())
+}
+
+fn print_devices() {
+    let found = adapter::list();
+    if found.is_empty() {
+        println!("adapters         none (WGPU_BACKEND selects vulkan, gl, metal or dx12)");
+    }
+    for (i, a) in found.iter().enumerate() {
+        let label = if i == 0 { "adapters" } else { "" };
+        println!("{label:<16} {a}");
+    }
+    match auto_adapter() {
+        Some(a) => println!("device auto      gpu: {a}"),
+        None => println!("device auto      cpu (no hardware GPU adapter)"),
+    }
+    match adapter::choose(&found, adapter::AdapterRequirement::Any) {
+        Some(i) => println!("device gpu       {}", found[i]),
+        None => println!("device gpu       unavailable (no adapter)"),
+    }
 }

@@ -1,0 +1,80 @@
+//! Dispatcher of `shaders/anchors.wgsl`: the anchors and retrieval radii of every (active
+//! scene, mode, segment) of an iteration, from the trajectories as they were at its start.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::context::GpuContext;
+use super::pipelines::{ANCHORS, ELEMENTS, Kernel, Slot};
+use crate::error::Result;
+use crate::model::ModelConfig;
+
+/// Mirrors `AnchorsParams` in anchors.wgsl.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+pub struct AnchorsParams {
+    /// A, scenes in the active list.
+    pub active_count: u32,
+    /// K.
+    pub modes: u32,
+    /// T.
+    pub steps: u32,
+    /// N.
+    pub segments: u32,
+    /// T / N.
+    pub steps_per_segment: u32,
+    /// `decay * 0.5^i`, dimensionless.
+    pub radius_factor: f32,
+    /// Metres.
+    pub r_lo: f32,
+    /// Metres.
+    pub r_hi: f32,
+}
+
+/// Bindings: params, active, traj, scenes, anchors.
+const SLOTS: [(u32, Slot); 5] = [
+    (0, Slot::Params),
+    (1, Slot::Read),
+    (2, Slot::Read),
+    (3, Slot::Read),
+    (4, Slot::Write),
+];
+
+pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {
+    Kernel::new(ctx, "anchors", ANCHORS, false, &SLOTS)
+}
+
+pub fn params(
+    config: &ModelConfig,
+    iteration: usize,
+    active: usize,
+    modes: usize,
+) -> AnchorsParams {
+    AnchorsParams {
+        active_count: active as u32,
+        modes: modes as u32,
+        steps: config.future_steps as u32,
+        segments: config.segments as u32,
+        steps_per_segment: config.steps_per_segment() as u32,
+        radius_factor: config.radius_factor(iteration),
+        r_lo: config.r_lo,
+        r_hi: config.r_hi,
+    }
+}
+
+/// Workgroups covering A x K invocations.
+pub fn workgroups(active: usize, modes: usize) -> u32 {
+    (active * modes).div_ceil(ELEMENTS as usize) as u32
+}
+
+pub fn record(
+    pass: &mut wgpu::ComputePass,
+    kernel: &Kernel,
+    group: &wgpu::BindGroup,
+    params_at: u32,
+    active: usize,
+    modes: usize,
+) {
+    pass.set_pipeline(&kernel.pipeline);
+    pass.set_bind_group(0, group, &[params_at]);
+    pass.dispatch_workgroups(workgroups(active, modes), 1, 1);
+}

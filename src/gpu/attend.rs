@@ -1,0 +1,114 @@
+//! Dispatcher of `shaders/attend.wgsl`: exact radius retrieval, edge encoding in the anchor
+//! frame and multi-head cross-attention with an online softmax, fused per anchor, for one
+//! segment block. Per-neighbour embeddings never leave workgroup memory.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::context::GpuContext;
+use super::pipelines::{ATTEND, Kernel, Slot};
+use super::weights::{BlockAt, LinearAt, MlpAt, NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, NormAt};
+use crate::error::Result;
+use crate::model::{HIDDEN, ModelConfig};
+
+/// Heads the kernel's workgroup arrays have room for.
+pub const MAX_HEADS: usize = 8;
+
+/// Workgroup memory the kernel declares, bytes (its arrays plus common.wgsl's).
+pub const WORKGROUP_BYTES: u32 =
+    (4160 + 512 + 128 * 4 + 16 * 4 + 128 + 64 + 3 * 8 + 2 + 1) * 4 + (64 + 256) * 4;
+
+/// Mirrors `AttendParams` in attend.wgsl.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+pub struct AttendParams {
+    /// K.
+    pub modes: u32,
+    /// N.
+    pub segments: u32,
+    /// s, the block run.
+    pub segment: u32,
+    /// i, 0-based.
+    pub iteration: u32,
+    /// I', rows of `edges` per scene.
+    pub max_iterations: u32,
+    pub heads: u32,
+    /// H / heads.
+    pub head_dim: u32,
+    /// `1 / sqrt(head_dim)`.
+    pub key_scale: f32,
+    pub origin_mlp: MlpAt,
+    /// Offsets of the second-layer biases of `module_list.0` and `.1`, words.
+    pub lane_bias: [u32; 2],
+    pub _pad: [u32; 2],
+    pub norm1: NormAt,
+    pub lin_q: LinearAt,
+    /// Row-major.
+    pub lin_k: LinearAt,
+    pub lin_v: LinearAt,
+}
+
+/// Bindings: params, weights, neighbour weights, lanes, scenes, anchors, x, attended, edges.
+const SLOTS: [(u32, Slot); 9] = [
+    (0, Slot::Params),
+    (1, Slot::Read),
+    (
+        2,
+        Slot::Window {
+            bytes: NEIGHBOUR_WORDS as u64 * 4,
+        },
+    ),
+    (3, Slot::Read),
+    (4, Slot::Read),
+    (5, Slot::Read),
+    (6, Slot::Read),
+    (7, Slot::Write),
+    (8, Slot::Write),
+];
+
+pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {
+    Kernel::new(ctx, "attend", ATTEND, true, &SLOTS)
+}
+
+pub fn params(
+    config: &ModelConfig,
+    block: &BlockAt,
+    segment: usize,
+    iteration: usize,
+    max_iterations: usize,
+    modes: usize,
+) -> AttendParams {
+    let head_dim = HIDDEN / config.num_heads;
+    AttendParams {
+        modes: modes as u32,
+        segments: config.segments as u32,
+        segment: segment as u32,
+        iteration: iteration as u32,
+        max_iterations: max_iterations as u32,
+        heads: config.num_heads as u32,
+        head_dim: head_dim as u32,
+        key_scale: 1.0 / (head_dim as f32).sqrt(),
+        origin_mlp: block.origin_mlp,
+        lane_bias: block.lane_bias,
+        _pad: [0; 2],
+        norm1: block.norm1,
+        lin_q: block.lin_q,
+        lin_k: block.lin_k,
+        lin_v: block.lin_v,
+    }
+}
+
+/// One workgroup per (mode, active scene); the neighbour window of block `segment`.
+pub fn record(
+    pass: &mut wgpu::ComputePass,
+    kernel: &Kernel,
+    group: &wgpu::BindGroup,
+    params_at: u32,
+    segment: usize,
+    active: u32,
+    modes: u32,
+) {
+    pass.set_pipeline(&kernel.pipeline);
+    let window = (segment as u64 * NEIGHBOUR_STRIDE_BYTES) as u32;
+    pass.set_bind_group(0, group, &[params_at, window]);
+    pass.dispatch_workgroups(modes, active, 1);
+}

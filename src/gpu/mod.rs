@@ -1,0 +1,21 @@
+//! The GPU path: the model's kernels in WGSL (`shaders/`, one op per file) on any wgpu adapter,
+//! each with its dispatcher here, and a `Backend` that runs only the scenes still refining.
+//! Layers: `adapter` (finding and choosing adapters), `context` (device and limits), `buffers`
+//! (grow-only device buffers), `weights` (parameter layout), `pipelines` (sources, workgroup
+//! sizes, layouts), one dispatcher per kernel, `backend` (the scheduler's side).
+
+pub mod adapter;
+mod anchors;
+mod attend;
+mod backend;
+pub mod buffers;
+pub mod context;
+mod head;
+pub mod pipelines;
+mod start;
+mod update;
+mod upload;
+pub mod weights;
+
+pub use adapter::{AdapterRequirement, AdapterSummary};
+pub use backend::{DispatchStats, GpuBackend};

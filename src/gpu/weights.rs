@@ -1,0 +1,276 @@
+//! The model's parameters laid out for the kernels. Two buffers:
+//! - `main`: every parameter once, each Linear stored transposed (`[in][out]`, so that the lanes of
+//!   a workgroup, one per output channel, read consecutive words), except `lin_k`, kept row-major
+//!   because the attention kernel folds the query into it column by column;
+//! - `neighbour`: per segment block, the parameters applied to every retrieved lane point, in the
+//!   order and `vec4` layout `attend.wgsl` reads them, one 256-byte-aligned region per block.
+//!
+//! Offsets are in f32 words and travel to the kernels in their params structs.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::model::{HIDDEN, LayerNorm, Linear, Mlp, Weights};
+
+/// A Linear in `main`: transposed weight at `w`, bias at `b`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, Pod, Zeroable)]
+pub struct LinearAt {
+    /// Offset of `W^T` (`[inputs][outputs]`), words.
+    pub w: u32,
+    /// Offset of the bias, words.
+    pub b: u32,
+    pub inputs: u32,
+    pub outputs: u32,
+}
+
+/// A LayerNorm in `main`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, Pod, Zeroable)]
+pub struct NormAt {
+    /// Offset of gamma, words.
+    pub g: u32,
+    /// Offset of beta, words.
+    pub b: u32,
+    pub _pad: [u32; 2],
+}
+
+/// `Linear -> LayerNorm -> ReLU -> Linear` in `main`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, Pod, Zeroable)]
+pub struct MlpAt {
+    pub first: LinearAt,
+    pub norm: NormAt,
+    pub second: LinearAt,
+}
+
+/// Where one segment block's parameters are in `main`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BlockAt {
+    /// `lane_embed.module_list.2` (origin minus anchor), evaluated once per anchor.
+    pub origin_mlp: MlpAt,
+    /// Second-layer biases of `module_list.0` and `.1` (folded into the per-anchor base).
+    pub lane_bias: [u32; 2],
+    pub norm1: NormAt,
+    pub lin_q: LinearAt,
+    /// `lin_k` row-major (`[out][in]`) at `.w`.
+    pub lin_k: LinearAt,
+    pub lin_v: LinearAt,
+    pub lin_self: LinearAt,
+    pub lin_ih: LinearAt,
+    pub lin_hh: LinearAt,
+    pub out_proj: LinearAt,
+    pub norm2: NormAt,
+    pub ff_in: LinearAt,
+    pub ff_out: LinearAt,
+}
+
+/// Where the parameters shared by all segments are in `main`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SharedAt {
+    pub fc_encoder: LinearAt,
+    /// `pos_embed` rows, `[I + 1][H]`.
+    pub pos_embed: u32,
+    pub offset_loc: MlpAt,
+    pub offset_scale: MlpAt,
+    pub logit: MlpAt,
+    /// GRU input and hidden products, `[3H]` outputs each (gates r, z, n).
+    pub gru_input: LinearAt,
+    pub gru_hidden: LinearAt,
+    pub score: MlpAt,
+}
+
+/// Words in one block's neighbour region (see `attend.wgsl`): the two lane-point input layers
+/// (2 x 80 vec4), their second layers (2 x 1024), the three categorical tables (112), the
+/// aggregation LayerNorm, Linear and LayerNorm (1104); 3424 vec4 in all.
+pub const NEIGHBOUR_WORDS: usize = 3424 * 4;
+
+/// Byte stride between neighbour regions (uniform offsets must be 256-byte aligned).
+pub const NEIGHBOUR_STRIDE_BYTES: u64 = (NEIGHBOUR_WORDS as u64 * 4).div_ceil(256) * 256;
+
+/// Both buffers' contents and the offsets into them.
+pub struct PackedWeights {
+    pub main: Vec<f32>,
+    pub neighbour: Vec<f32>,
+    pub shared: SharedAt,
+    pub blocks: Vec<BlockAt>,
+}
+
+struct Packer {
+    data: Vec<f32>,
+}
+
+impl Packer {
+    fn at(&self) -> u32 {
+        self.data.len() as u32
+    }
+
+    fn raw(&mut self, values: &[f32]) -> u32 {
+        let at = self.at();
+        self.data.extend_from_slice(values);
+        at
+    }
+
+    fn transposed(&mut self, l: &Linear) -> LinearAt {
+        let w = self.at();
+        for i in 0..l.inputs {
+            self.data
+                .extend((0..l.outputs).map(|o| l.weight[o * l.inputs + i]));
+        }
+        let b = self.raw(&l.bias);
+        LinearAt {
+            w,
+            b,
+            inputs: l.inputs as u32,
+            outputs: l.outputs as u32,
+        }
+    }
+
+    fn row_major(&mut self, l: &Linear) -> LinearAt {
+        let w = self.raw(&l.weight);
+        let b = self.raw(&l.bias);
+        LinearAt {
+            w,
+            b,
+            inputs: l.inputs as u32,
+            outputs: l.outputs as u32,
+        }
+    }
+
+    fn norm(&mut self, n: &LayerNorm) -> NormAt {
+        let g = self.raw(&n.weight);
+        let b = self.raw(&n.bias);
+        NormAt { g, b, _pad: [0; 2] }
+    }
+
+    fn mlp(&mut self, m: &Mlp) -> MlpAt {
+        MlpAt {
+            first: self.transposed(&m.first),
+            norm: self.norm(&m.norm),
+            second: self.transposed(&m.second),
+        }
+    }
+}
+
+/// `W^T` of a Linear, `[inputs][outputs]`.
+fn transpose(l: &Linear) -> Vec<f32> {
+    (0..l.inputs)
+        .flat_map(|i| (0..l.outputs).map(move |o| l.weight[o * l.inputs + i]))
+        .collect()
+}
+
+/// One block's neighbour region, in the order `attend.wgsl` reads it.
+fn neighbour_region(block: &crate::model::SegmentBlock) -> Vec<f32> {
+    let mut r = Vec::with_capacity(NEIGHBOUR_WORDS);
+    for m in &block.input_mlps[..2] {
+        r.extend(transpose(&m.first)); // [2][64]
+        r.extend(&m.first.bias);
+        r.extend(&m.norm.weight);
+        r.extend(&m.norm.bias);
+    }
+    for m in &block.input_mlps[..2] {
+        r.extend(transpose(&m.second)); // [64][64]
+    }
+    r.extend(&block.intersection_embed);
+    r.extend(&block.turn_direction_embed);
+    r.extend(&block.traffic_control_embed);
+    r.extend(&block.aggr_norm_in.weight);
+    r.extend(&block.aggr_norm_in.bias);
+    r.extend(transpose(&block.aggr_linear));
+    r.extend(&block.aggr_linear.bias);
+    r.extend(&block.aggr_norm_out.weight);
+    r.extend(&block.aggr_norm_out.bias);
+    debug_assert_eq!(r.len(), NEIGHBOUR_WORDS);
+    r.resize(NEIGHBOUR_STRIDE_BYTES as usize / 4, 0.0);
+    r
+}
+
+impl PackedWeights {
+    pub fn new(weights: &Weights) -> Self {
+        let mut p = Packer { data: Vec::new() };
+        let fc_encoder = p.transposed(&weights.fc_encoder);
+        let pos_embed = p.raw(&weights.pos_embed);
+        let blocks = weights
+            .blocks
+            .iter()
+            .map(|b| BlockAt {
+                origin_mlp: p.mlp(&b.input_mlps[2]),
+                lane_bias: [
+                    p.raw(&b.input_mlps[0].second.bias),
+                    p.raw(&b.input_mlps[1].second.bias),
+                ],
+                norm1: p.norm(&b.norm1),
+                lin_q: p.transposed(&b.lin_q),
+                lin_k: p.row_major(&b.lin_k),
+                lin_v: p.transposed(&b.lin_v),
+                lin_self: p.transposed(&b.lin_self),
+                lin_ih: p.transposed(&b.lin_ih),
+                lin_hh: p.transposed(&b.lin_hh),
+                out_proj: p.transposed(&b.out_proj),
+                norm2: p.norm(&b.norm2),
+                ff_in: p.transposed(&b.ff_in),
+                ff_out: p.transposed(&b.ff_out),
+            })
+            .collect();
+        let shared = SharedAt {
+            fc_encoder,
+            pos_embed,
+            offset_loc: p.mlp(&weights.offset_loc),
+            offset_scale: p.mlp(&weights.offset_scale),
+            logit: p.mlp(&weights.logit),
+            gru_input: p.transposed(&weights.score_gru.input),
+            gru_hidden: p.transposed(&weights.score_gru.hidden),
+            score: p.mlp(&weights.score_head),
+        };
+        let neighbour = weights.blocks.iter().flat_map(neighbour_region).collect();
+        debug_assert_eq!(HIDDEN, 64);
+        Self {
+            main: p.data,
+            neighbour,
+            shared,
+            blocks,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::ModelConfig;
+
+    #[test]
+    fn transposed_linear_reads_back_by_input_then_output() {
+        let mut p = Packer { data: vec![9.0] };
+        let l = Linear {
+            inputs: 2,
+            outputs: 3,
+            weight: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+            bias: vec![7.0, 8.0, 9.0],
+        };
+        let at = p.transposed(&l);
+        assert_eq!(at.w, 1);
+        // W^T[i][o] = W[o][i]
+        assert_eq!(&p.data[1..7], &[1.0, 3.0, 5.0, 2.0, 4.0, 6.0]);
+        assert_eq!(&p.data[at.b as usize..], &[7.0, 8.0, 9.0]);
+    }
+
+    #[test]
+    fn neighbour_regions_are_aligned_and_sized() {
+        let config = ModelConfig {
+            embed_dim: 16,
+            segments: 3,
+            future_steps: 12,
+            iterations: 2,
+            num_heads: 8,
+            r_lo: 2.0,
+            r_hi: 10.0,
+            radius_decay: 0.8,
+        };
+        let packed = PackedWeights::new(&Weights::zeros(config));
+        assert_eq!(NEIGHBOUR_STRIDE_BYTES % 256, 0);
+        assert_eq!(
+            packed.neighbour.len() * 4,
+            3 * NEIGHBOUR_STRIDE_BYTES as usize
+        );
+        assert_eq!(packed.blocks.len(), 3);
+    }
+}

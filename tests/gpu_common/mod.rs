@@ -1,0 +1,47 @@
+//! Helpers of the GPU tests: a GPU backend or a plainly reported skip when no adapter exists,
+//! and the GPU-versus-CPU comparison of whole outputs.
+#![allow(dead_code)]
+
+use std::sync::Arc;
+
+use smartrefine::gpu::{AdapterRequirement, GpuBackend, adapter};
+use smartrefine::model::Weights;
+use smartrefine::scene::RefineOutput;
+
+use crate::common::{ATOL, RTOL, assert_close, assert_exact, max_abs_err};
+
+/// A GPU backend on the best adapter; `None` (and a line saying so) only where no adapter
+/// exists at all. An adapter that exists but fails is a test failure.
+pub fn gpu_backend(weights: &Arc<Weights>) -> Option<GpuBackend> {
+    if adapter::list().is_empty() {
+        eprintln!("SKIPPED: no wgpu adapter on this machine (install mesa-vulkan-drivers)");
+        return None;
+    }
+    Some(GpuBackend::new(weights.clone(), AdapterRequirement::Any).expect("GPU backend"))
+}
+
+/// GPU output against the CPU reference's: floats within tolerance, integers exact.
+pub fn assert_outputs_match(what: &str, got: &RefineOutput, want: &RefineOutput) {
+    let (s, k, t) = (want.scenes(), want.modes, want.steps);
+    let (n, i) = (want.segments, want.max_iterations);
+    assert_eq!(
+        got.iterations, want.iterations,
+        "{what}: iterations per scene"
+    );
+    assert_exact(
+        &format!("{what} edges"),
+        &got.edges,
+        &want.edges,
+        &[s, i, n, k],
+    );
+    let per_traj = [s, k, t, 2];
+    for (name, g, w, shape) in [
+        ("traj", &got.traj, &want.traj, &per_traj[..]),
+        ("scale", &got.scale, &want.scale, &per_traj[..]),
+        ("pi", &got.pi, &want.pi, &[s, k][..]),
+        ("scores", &got.scores, &want.scores, &[s, i + 1, k][..]),
+    ] {
+        assert_close(&format!("{what} {name}"), g, w, shape, ATOL, RTOL);
+        eprintln!("{what} {name}: max |gpu - cpu| {:.3e}", max_abs_err(g, w));
+    }
+}
