@@ -87,10 +87,12 @@ struct NeighbourWeights { v: array<vec4<f32>, 3424> }
 @group(0) @binding(7) var<storage, read_write> attended: array<f32>;   // [A, K, H]
 @group(0) @binding(8) var<storage, read_write> edges: array<i32>;      // [S, I', N, K]
 
-var<workgroup> tile_n: array<f32, 4160>;            // [H][PAD_STRIDE] neighbour embeddings
-var<workgroup> tile_w: array<f32, 512>;             // [MAX_HEADS][CHANNELS] logits, then weights
+var<workgroup> act: array<vec4<f32>, 1024>;        // [H features][CHANNELS rows / 4] activation tile
+var<workgroup> tile_w: array<f32, 512>;             // [CHANNELS rows][MAX_HEADS] logits, then weights
 var<workgroup> folded_key: array<vec4<f32>, 128>;   // [MAX_HEADS][H / 4]
-var<workgroup> base: array<vec4<f32>, 16>;          // [H / 4]
+var<workgroup> combos: array<vec4<f32>, 192>;       // [12 flag combinations][H / 4]: base + tables
+var<workgroup> in_plane: array<vec4<f32>, 64>;      // [4 inputs: f0.x, f0.y, f1.x, f1.y][rows / 4]
+var<workgroup> in_combo: array<u32, 64>;            // flag combination of each row
 var<workgroup> queue: array<u32, 128>;              // 2 x CHANNELS lane-point indices
 var<workgroup> scan: array<u32, CHANNELS>;
 var<workgroup> run_max: array<f32, MAX_HEADS>;
@@ -103,85 +105,71 @@ fn rotate_into(v: vec2<f32>, heading: vec2<f32>) -> vec2<f32> {
     return vec2<f32>(heading.x * v.x + heading.y * v.y, -heading.y * v.x + heading.x * v.y);
 }
 
-// ReLU(LayerNorm(W f + b)) of a 2-input layer, into `out`.
-fn input_layer(at: u32, f: vec2<f32>, out: ptr<function, array<vec4<f32>, 16>>) {
-    var sum = 0.0;
-    for (var o = 0u; o < 16u; o = o + 1u) {
-        let v = nw.v[at + o] * f.x + nw.v[at + 16u + o] * f.y + nw.v[at + 32u + o];
-        (*out)[o] = v;
-        sum += v.x + v.y + v.z + v.w;
-    }
-    let mean = sum / 64.0;
-    var sq = 0.0;
-    for (var o = 0u; o < 16u; o = o + 1u) {
-        let d = (*out)[o] - vec4<f32>(mean);
-        sq += dot(d, d);
-    }
-    let inv = inverseSqrt(sq / 64.0 + LN_EPS);
-    for (var o = 0u; o < 16u; o = o + 1u) {
-        let v = ((*out)[o] - vec4<f32>(mean)) * inv * nw.v[at + 48u + o] + nw.v[at + 64u + o];
-        (*out)[o] = max(v, vec4<f32>(0.0));
-    }
+// ReLU(LayerNorm(W f + b)) of a 2-input layer (region at vec4 offset `at`) for this block's
+// rows; the inputs are planes `plane` (x) and `plane + 1` (y) of `in_plane`.
+fn first_layer(at: u32, plane: u32, rg: u32, cg: u32) -> Block {
+    let c = cg * 2u;
+    var b = block_splat(nw.v[at + 32u + c], nw.v[at + 33u + c]);
+    let x = plane * 16u + rg * 2u;
+    b = block_fma(b, in_plane[x], in_plane[x + 1u], nw.v[at + c], nw.v[at + 1u + c]);
+    b = block_fma(b, in_plane[x + 16u], in_plane[x + 17u], nw.v[at + 16u + c], nw.v[at + 17u + c]);
+    b = block_layer_norm(b, rg, cg, nw.v[at + 48u + c], nw.v[at + 49u + c], nw.v[at + 64u + c], nw.v[at + 65u + c]);
+    return block_relu(b);
 }
 
-// LayerNorm of `x` in place with gamma at `g`, beta at `b` (vec4 offsets).
-fn norm_in_place(x: ptr<function, array<vec4<f32>, 16>>, g: u32, b: u32) {
-    var sum = 0.0;
-    for (var o = 0u; o < 16u; o = o + 1u) {
-        let v = (*x)[o];
-        sum += v.x + v.y + v.z + v.w;
-    }
-    let mean = sum / 64.0;
-    var sq = 0.0;
-    for (var o = 0u; o < 16u; o = o + 1u) {
-        let d = (*x)[o] - vec4<f32>(mean);
-        sq += dot(d, d);
-    }
-    let inv = inverseSqrt(sq / 64.0 + LN_EPS);
-    for (var o = 0u; o < 16u; o = o + 1u) {
-        (*x)[o] = ((*x)[o] - vec4<f32>(mean)) * inv * nw.v[g + o] + nw.v[b + o];
-    }
+// The per-row starting value of z: base + the row's three categorical embeddings.
+fn combo_block(rg: u32, cg: u32) -> Block {
+    let j = rg * 8u;
+    let c = cg * 2u;
+    var b: Block;
+    let f0 = in_combo[j + 0u] * 16u + c;
+    b.r0a = combos[f0];
+    b.r0b = combos[f0 + 1u];
+    let f1 = in_combo[j + 1u] * 16u + c;
+    b.r1a = combos[f1];
+    b.r1b = combos[f1 + 1u];
+    let f2 = in_combo[j + 2u] * 16u + c;
+    b.r2a = combos[f2];
+    b.r2b = combos[f2 + 1u];
+    let f3 = in_combo[j + 3u] * 16u + c;
+    b.r3a = combos[f3];
+    b.r3b = combos[f3 + 1u];
+    let f4 = in_combo[j + 4u] * 16u + c;
+    b.r4a = combos[f4];
+    b.r4b = combos[f4 + 1u];
+    let f5 = in_combo[j + 5u] * 16u + c;
+    b.r5a = combos[f5];
+    b.r5b = combos[f5 + 1u];
+    let f6 = in_combo[j + 6u] * 16u + c;
+    b.r6a = combos[f6];
+    b.r6b = combos[f6 + 1u];
+    let f7 = in_combo[j + 7u] * 16u + c;
+    b.r7a = combos[f7];
+    b.r7b = combos[f7 + 1u];
+    return b;
 }
 
-// Row `o` (of 16 vec4 outputs) of W^T x for a [64][64] W^T at `at`.
-fn product_row(at: u32, o: u32, x: ptr<function, array<vec4<f32>, 16>>) -> vec4<f32> {
-    var acc = vec4<f32>(0.0);
-    for (var i = 0u; i < 16u; i = i + 1u) {
-        let xi = (*x)[i];
-        let r = at + i * 64u + o;
-        acc += nw.v[r] * xi.x + nw.v[r + 16u] * xi.y + nw.v[r + 32u] * xi.z + nw.v[r + 48u] * xi.w;
-    }
-    return acc;
-}
-
-// The edge embedding n_j of lane point `index` seen from `a`, into `n`.
-fn embed_neighbour(index: u32, a: Anchor, n: ptr<function, array<vec4<f32>, 16>>) {
-    let lane = lanes[index];
-    var h0: array<vec4<f32>, 16>;
-    var h1: array<vec4<f32>, 16>;
-    input_layer(IN0, rotate_into(lane.vector, a.heading), &h0);
-    input_layer(IN1, rotate_into(lane.position - a.position, a.heading), &h1);
-    let is_int = (lane.flags & 1u) == 1u;
-    let turn = (lane.flags >> 1u) & 3u;
-    let is_tc = ((lane.flags >> 3u) & 1u) == 1u;
-    var z: array<vec4<f32>, 16>;
-    for (var o = 0u; o < 16u; o = o + 1u) {
-        var acc = base[o];
-        acc += select(nw.v[E_INT + o], nw.v[E_INT + 16u + o], is_int);
-        acc += select(select(nw.v[E_TURN + o], nw.v[E_TURN + 16u + o], turn == 1u),
-                      nw.v[E_TURN + 32u + o], turn == 2u);
-        acc += select(nw.v[E_TC + o], nw.v[E_TC + 16u + o], is_tc);
-        acc += product_row(SECOND0, o, &h0) + product_row(SECOND1, o, &h1);
-        z[o] = acc;
-    }
-    norm_in_place(&z, AGG_G, AGG_B);
-    for (var o = 0u; o < 16u; o = o + 1u) {
-        z[o] = max(z[o], vec4<f32>(0.0));
-    }
-    for (var o = 0u; o < 16u; o = o + 1u) {
-        (*n)[o] = nw.v[AGG_BIAS + o] + product_row(AGG_W, o, &z);
-    }
-    norm_in_place(n, OUT_G, OUT_B);
+// n_j for every queued row of the tile, left in `act` ([feature][row]).
+fn encode_tile(rg: u32, cg: u32) {
+    let h0 = first_layer(IN0, 0u, rg, cg);
+    block_store(h0, rg, cg);
+    workgroupBarrier();
+    var z = block_product(combo_block(rg, cg), rg, cg, SECOND0);
+    workgroupBarrier();
+    let h1 = first_layer(IN1, 2u, rg, cg);
+    block_store(h1, rg, cg);
+    workgroupBarrier();
+    z = block_product(z, rg, cg, SECOND1);
+    let c = cg * 2u;
+    z = block_relu(block_layer_norm(z, rg, cg, nw.v[AGG_G + c], nw.v[AGG_G + 1u + c], nw.v[AGG_B + c], nw.v[AGG_B + 1u + c]));
+    workgroupBarrier();
+    block_store(z, rg, cg);
+    workgroupBarrier();
+    var n = block_product(block_splat(nw.v[AGG_BIAS + c], nw.v[AGG_BIAS + 1u + c]), rg, cg, AGG_W);
+    n = block_layer_norm(n, rg, cg, nw.v[OUT_G + c], nw.v[OUT_G + 1u + c], nw.v[OUT_B + c], nw.v[OUT_B + 1u + c]);
+    workgroupBarrier();
+    block_store(n, rg, cg);
+    workgroupBarrier();
 }
 
 @compute @workgroup_size(CHANNELS)
@@ -192,8 +180,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let scene = a.scene;
     let heads = params.heads;
     let hd = params.head_dim;
+    // Block coordinates of this invocation in a 64 x 64 tile.
+    let rg = lid / 8u;
+    let cg = lid % 8u;
 
-    // 1. Prologue.
+    // 1. Prologue (lane = channel).
     if (lid == 0u) {
         lane_range = scenes[scene].lanes;
     }
@@ -201,12 +192,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     stage(xn, lid);
     let q = linear_out(params.lin_q, lid);
     stage(q, lid);
-    for (var h = 0u; h < heads; h = h + 1u) {
-        var acc = 0.0;
-        for (var c = h * hd; c < (h + 1u) * hd; c = c + 1u) {
-            acc += weights[params.lin_k.w + c * HIDDEN + lid] * staged[c];
+    for (var h = 0u; h < MAX_HEADS; h = h + 1u) {
+        var key = 0.0;
+        if (h < heads) {
+            for (var c = h * hd; c < (h + 1u) * hd; c = c + 1u) {
+                key += weights[params.lin_k.w + c * HIDDEN + lid] * staged[c];
+            }
         }
-        folded_key[h * 16u + lid / 4u][lid % 4u] = acc * params.key_scale;
+        folded_key[h * 16u + lid / 4u][lid % 4u] = key * params.key_scale;
     }
     let m2 = params.origin_mlp;
     let f2 = rotate_into(scenes[scene].origin - a.position, a.heading);
@@ -215,15 +208,26 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let hidden = max(layer_norm(first, lid, m2.norm), 0.0);
     stage(hidden, lid);
     let u2 = linear_out(m2.second, lid);
-    base[lid / 4u][lid % 4u] = u2 + weights[params.lane_bias0 + lid] + weights[params.lane_bias1 + lid];
+    let base = u2 + weights[params.lane_bias0 + lid] + weights[params.lane_bias1 + lid];
+    for (var f = 0u; f < 12u; f = f + 1u) {
+        let is_int = f / 6u;
+        let turn = (f / 2u) % 3u;
+        let is_tc = f % 2u;
+        let e = nw.v[E_INT + is_int * 16u + lid / 4u][lid % 4u]
+            + nw.v[E_TURN + turn * 16u + lid / 4u][lid % 4u]
+            + nw.v[E_TC + is_tc * 16u + lid / 4u][lid % 4u];
+        combos[f * 16u + lid / 4u][lid % 4u] = base + e;
+    }
     if (lid < MAX_HEADS) {
         run_max[lid] = NEG_BIG;
-        run_sum[lid] = 0.0;
+        run_sum[lid] = 1.0;
+        run_fix[lid] = 1.0;
+        if (lid < heads) {
+            run_sum[lid] = 0.0;
+        }
     }
-    var acc: array<f32, MAX_HEADS>;
-    for (var h = 0u; h < MAX_HEADS; h = h + 1u) {
-        acc[h] = 0.0;
-    }
+    var acc_lo = vec4<f32>(0.0);  // heads 0-3 of channel lid: sum_j alpha_j n_j
+    var acc_hi = vec4<f32>(0.0);  // heads 4-7
     let range = workgroupUniformLoad(&lane_range);
 
     var queued = 0u;
@@ -271,40 +275,66 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         let tile = min(queued, CHANNELS);
         workgroupBarrier();
 
-        // 3a. Encode (lane = neighbour).
+        // 3a. Edge inputs of row lid, then the tile's embeddings n_j into `act`.
+        var f0 = vec2<f32>(0.0);
+        var f1 = vec2<f32>(0.0);
+        var combo = 0u;
         if (lid < tile) {
-            var n: array<vec4<f32>, 16>;
-            embed_neighbour(queue[lid], a, &n);
-            for (var o = 0u; o < 16u; o = o + 1u) {
-                let v = n[o];
-                tile_n[(4u * o) * PAD_STRIDE + lid] = v.x;
-                tile_n[(4u * o + 1u) * PAD_STRIDE + lid] = v.y;
-                tile_n[(4u * o + 2u) * PAD_STRIDE + lid] = v.z;
-                tile_n[(4u * o + 3u) * PAD_STRIDE + lid] = v.w;
-            }
-            for (var h = 0u; h < heads; h = h + 1u) {
-                var l = 0.0;
-                for (var o = 0u; o < 16u; o = o + 1u) {
-                    l += dot(folded_key[h * 16u + o], n[o]);
-                }
-                tile_w[h * CHANNELS + lid] = l;
+            let lane = lanes[queue[lid]];
+            f0 = rotate_into(lane.vector, a.heading);
+            f1 = rotate_into(lane.position - a.position, a.heading);
+            let turn = (lane.flags >> 1u) & 3u;
+            combo = (lane.flags & 1u) * 6u + turn * 2u + ((lane.flags >> 3u) & 1u);
+        }
+        in_plane[lid / 4u][lid % 4u] = f0.x;
+        in_plane[16u + lid / 4u][lid % 4u] = f0.y;
+        in_plane[32u + lid / 4u][lid % 4u] = f1.x;
+        in_plane[48u + lid / 4u][lid % 4u] = f1.y;
+        in_combo[lid] = combo;
+        workgroupBarrier();
+        encode_tile(rg, cg);
+
+        // 3b. Logits: rows rg*8.. for head cg (lane), l = kq_h . n_j.
+        var l_lo = vec4<f32>(0.0);
+        var l_hi = vec4<f32>(0.0);
+        if (cg < heads) {
+            for (var i4 = 0u; i4 < 16u; i4 = i4 + 1u) {
+                let k = folded_key[cg * 16u + i4];
+                let at = i4 * 64u + rg * 2u;
+                l_lo = fma(vec4<f32>(k.x), act[at], l_lo);
+                l_hi = fma(vec4<f32>(k.x), act[at + 1u], l_hi);
+                l_lo = fma(vec4<f32>(k.y), act[at + 16u], l_lo);
+                l_hi = fma(vec4<f32>(k.y), act[at + 17u], l_hi);
+                l_lo = fma(vec4<f32>(k.z), act[at + 32u], l_lo);
+                l_hi = fma(vec4<f32>(k.z), act[at + 33u], l_hi);
+                l_lo = fma(vec4<f32>(k.w), act[at + 48u], l_lo);
+                l_hi = fma(vec4<f32>(k.w), act[at + 49u], l_hi);
             }
         }
+        let w_at = rg * 64u + cg;
+        tile_w[w_at] = l_lo.x;
+        tile_w[w_at + 8u] = l_lo.y;
+        tile_w[w_at + 16u] = l_lo.z;
+        tile_w[w_at + 24u] = l_lo.w;
+        tile_w[w_at + 32u] = l_hi.x;
+        tile_w[w_at + 40u] = l_hi.y;
+        tile_w[w_at + 48u] = l_hi.z;
+        tile_w[w_at + 56u] = l_hi.w;
         workgroupBarrier();
 
-        // 3b. Online softmax bookkeeping (lane = head).
+        // 3c. Online softmax bookkeeping (lane = head): logits become weights exp(l - max).
         if (lid < heads) {
             var tile_max = NEG_BIG;
             for (var j = 0u; j < tile; j = j + 1u) {
-                tile_max = max(tile_max, tile_w[lid * CHANNELS + j]);
+                tile_max = max(tile_max, tile_w[j * MAX_HEADS + lid]);
             }
             let old_max = run_max[lid];
             let new_max = max(old_max, tile_max);
             let fix = exp(old_max - new_max);
             var sum = run_sum[lid] * fix;
             for (var j = 0u; j < tile; j = j + 1u) {
-                let p = exp(tile_w[lid * CHANNELS + j] - new_max);
-                tile_w[lid * CHANNELS + j] = p;
+                let p = exp(tile_w[j * MAX_HEADS + lid] - new_max);
+                tile_w[j * MAX_HEADS + lid] = p;
                 sum += p;
             }
             run_max[lid] = new_max;
@@ -313,15 +343,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         }
         workgroupBarrier();
 
-        // 3c. Weighted sums (lane = channel).
-        for (var h = 0u; h < heads; h = h + 1u) {
-            acc[h] *= run_fix[h];
-        }
+        // 3d. Weighted sums (lane = channel): acc_h += sum_j p_hj n_j.
+        acc_lo *= vec4<f32>(run_fix[0], run_fix[1], run_fix[2], run_fix[3]);
+        acc_hi *= vec4<f32>(run_fix[4], run_fix[5], run_fix[6], run_fix[7]);
         for (var j = 0u; j < tile; j = j + 1u) {
-            let v = tile_n[lid * PAD_STRIDE + j];
-            for (var h = 0u; h < heads; h = h + 1u) {
-                acc[h] += tile_w[h * CHANNELS + j] * v;
-            }
+            let v = vec4<f32>(act[lid * 16u + j / 4u][j % 4u]);
+            let w = j * MAX_HEADS;
+            acc_lo = fma(v, vec4<f32>(tile_w[w], tile_w[w + 1u], tile_w[w + 2u], tile_w[w + 3u]), acc_lo);
+            acc_hi = fma(v, vec4<f32>(tile_w[w + 4u], tile_w[w + 5u], tile_w[w + 6u], tile_w[w + 7u]), acc_hi);
         }
         workgroupBarrier();
         let rest = queued - tile;
@@ -332,12 +361,21 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         queued = rest;
     }
 
-    // 4. Epilogue (lane = channel).
+    // 4. Epilogue (lane = channel): m = W_v_h nbar_h + b_v_h.
     var m = 0.0;
     if (total > 0u) {
-        for (var h = 0u; h < heads; h = h + 1u) {
-            tile_w[h * CHANNELS + lid] = acc[h] / run_sum[h];
-        }
+        let sums_lo = vec4<f32>(run_sum[0], run_sum[1], run_sum[2], run_sum[3]);
+        let sums_hi = vec4<f32>(run_sum[4], run_sum[5], run_sum[6], run_sum[7]);
+        let nbar_lo = acc_lo / sums_lo;
+        let nbar_hi = acc_hi / sums_hi;
+        tile_w[lid] = nbar_lo.x;
+        tile_w[64u + lid] = nbar_lo.y;
+        tile_w[128u + lid] = nbar_lo.z;
+        tile_w[192u + lid] = nbar_lo.w;
+        tile_w[256u + lid] = nbar_hi.x;
+        tile_w[320u + lid] = nbar_hi.y;
+        tile_w[384u + lid] = nbar_hi.z;
+        tile_w[448u + lid] = nbar_hi.w;
         workgroupBarrier();
         let h = lid / hd;
         let lv = params.lin_v;

@@ -5,7 +5,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::context::GpuContext;
-use super::pipelines::{ATTEND, Kernel, Slot};
+use super::pipelines::{ATTEND, Kernel, Slot, TILE};
 use super::weights::{BlockAt, LinearAt, MlpAt, NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, NormAt};
 use crate::error::Result;
 use crate::model::{HIDDEN, ModelConfig};
@@ -13,9 +13,11 @@ use crate::model::{HIDDEN, ModelConfig};
 /// Heads the kernel's workgroup arrays have room for.
 pub const MAX_HEADS: usize = 8;
 
-/// Workgroup memory the kernel declares, bytes (its arrays plus common.wgsl's).
+/// Workgroup memory the kernel declares, bytes: attend.wgsl's arrays (activation tile, weights,
+/// folded keys, flag combinations, inputs, queue, scan, softmax state), tile.wgsl's row
+/// partials and common.wgsl's reduction and staging arrays.
 pub const WORKGROUP_BYTES: u32 =
-    (4160 + 512 + 128 * 4 + 16 * 4 + 128 + 64 + 3 * 8 + 2 + 1) * 4 + (64 + 256) * 4;
+    16384 + 2048 + 2048 + 3072 + 1024 + 256 + 512 + 256 + 96 + 12 + 2048 + 256 + 1024;
 
 /// Mirrors `AttendParams` in attend.wgsl.
 #[repr(C)]
@@ -66,7 +68,7 @@ const SLOTS: [(u32, Slot); 9] = [
 ];
 
 pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {
-    Kernel::new(ctx, "attend", ATTEND, true, &SLOTS)
+    Kernel::new(ctx, "attend", &format!("{TILE}\n{ATTEND}"), true, &SLOTS)
 }
 
 pub fn params(

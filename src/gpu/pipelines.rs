@@ -20,6 +20,7 @@ const COMMON: &str = include_str!("../../shaders/common.wgsl");
 pub const START: &str = include_str!("../../shaders/start.wgsl");
 pub const ANCHORS: &str = include_str!("../../shaders/anchors.wgsl");
 pub const ATTEND: &str = include_str!("../../shaders/attend.wgsl");
+pub const TILE: &str = include_str!("../../shaders/tile.wgsl");
 pub const UPDATE: &str = include_str!("../../shaders/update.wgsl");
 pub const HEAD: &str = include_str!("../../shaders/head.wgsl");
 
