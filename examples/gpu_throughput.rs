@@ -13,6 +13,18 @@ use smartrefine::model::Weights;
 use smartrefine::scene::{SceneBatch, read_batch};
 use smartrefine::schedule::{Backend, Policy, refine};
 
+/// CPU seconds this process has used (all threads), from /proc/self/stat; 0 where unavailable.
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let fields: Vec<&str> = after.split_whitespace().collect();
+    let ticks: f64 = fields
+        .get(11..13)
+        .map(|f| f.iter().filter_map(|v| v.parse::<f64>().ok()).sum())
+        .unwrap_or(0.0);
+    ticks / 100.0
+}
+
 fn median_ms(
     backend: &mut dyn Backend,
     weights: &Weights,
@@ -21,6 +33,7 @@ fn median_ms(
 ) -> f64 {
     let policy = Policy::fixed(weights.config.iterations);
     refine(backend, &weights.config, batch, &policy).expect("warm-up");
+    let cpu = cpu_seconds();
     let mut times: Vec<f64> = (0..repeats)
         .map(|_| {
             let t = Instant::now();
@@ -28,6 +41,11 @@ fn median_ms(
             t.elapsed().as_secs_f64() * 1e3
         })
         .collect();
+    println!(
+        "  {}: {:.0} CPU ms per batch (all threads)",
+        backend.describe(),
+        (cpu_seconds() - cpu) * 1e3 / repeats as f64
+    );
     times.sort_by(f64::total_cmp);
     times[times.len() / 2]
 }

@@ -43,3 +43,88 @@ fn fixtures_fixed_iterations_match_the_cpu_and_the_official_outputs() {
         );
     }
 }
+
+/// A threshold halfway between two neighbouring initial scores near the median, so that about
+/// half of the scenes skip and no score sits close to it.
+fn threshold_between_scores(initial: &[f32]) -> f32 {
+    let mut q = initial.to_vec();
+    q.sort_by(f32::total_cmp);
+    let (best, _) = q
+        .windows(2)
+        .enumerate()
+        .map(|(i, w)| (i, w[1] - w[0]))
+        .filter(|(i, _)| *i >= q.len() / 4 && *i < q.len() * 3 / 4)
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap();
+    (q[best] + q[best + 1]) / 2.0
+}
+
+#[test]
+fn fixtures_adaptive_schedules_match_the_cpu_and_count_dispatched_units() {
+    let mut seen = [false; 3]; // skipped, stopped early, ran to the end
+    for case in CASES {
+        let weights = weights(case);
+        let Some(mut gpu) = gpu_backend(&weights) else {
+            return;
+        };
+        let batch = scenes(case);
+        let i = weights.config.iterations;
+        let mut cpu = CpuBackend::new(weights.clone());
+        let probe = refine(&mut cpu, &weights.config, &batch, &Policy::fixed(i)).unwrap();
+        let k = batch.modes;
+        let q0: Vec<f32> = (0..batch.scenes())
+            .map(|s| {
+                let row = &probe.scores[s * (i + 1) * k..][..k];
+                row.iter().sum::<f32>() / k as f32
+            })
+            .collect();
+        let policy = Policy::adaptive(threshold_between_scores(&q0), i);
+        let before = gpu.stats();
+        let got = refine(&mut gpu, &weights.config, &batch, &policy).unwrap();
+        let want = refine(&mut cpu, &weights.config, &batch, &policy).unwrap();
+        assert_outputs_match(&format!("{case} adaptive"), &got, &want);
+        let units: i64 = got.iterations.iter().map(|&n| i64::from(n)).sum();
+        let dispatched = gpu.stats().scene_iterations - before.scene_iterations;
+        assert_eq!(
+            dispatched as i64, units,
+            "{case}: dispatched (scene, iteration) units"
+        );
+        for &n in &got.iterations {
+            seen[if n == 0 {
+                0
+            } else if (n as usize) < i {
+                1
+            } else {
+                2
+            }] = true;
+        }
+        eprintln!("{case}: iterations per scene {:?}", got.iterations);
+    }
+    assert_eq!(
+        seen, [true; 3],
+        "the schedules should skip some scenes, stop some early and run some to the end"
+    );
+}
+
+#[test]
+fn an_all_skipped_batch_dispatches_no_refinement_work() {
+    let weights = weights("argo1");
+    let Some(mut gpu) = gpu_backend(&weights) else {
+        return;
+    };
+    let batch = scenes("argo1");
+    let policy = Policy::adaptive(-1.0, weights.config.iterations);
+    let out = refine(&mut gpu, &weights.config, &batch, &policy).unwrap();
+    assert!(out.iterations.iter().all(|&n| n == 0));
+    let stats = gpu.stats();
+    assert_eq!(stats.scene_iterations, 0);
+    assert_eq!(stats.refinement_dispatches, 0);
+    assert_eq!(
+        stats.submissions, 2,
+        "the initial scores and the final read-back only"
+    );
+    assert_eq!(
+        out.traj, batch.traj,
+        "skipped scenes return their proposals"
+    );
+}
