@@ -196,7 +196,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         var key = 0.0;
         if (h < heads) {
             for (var c = h * hd; c < (h + 1u) * hd; c = c + 1u) {
-                key += weights[params.lin_k.w + c * HIDDEN + lid] * staged[c];
+                key += weights[params.lin_k.w + c * HIDDEN + lid] * staged_at(c);
             }
         }
         folded_key[h * 16u + lid / 4u][lid % 4u] = key * params.key_scale;
@@ -380,8 +380,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         let h = lid / hd;
         let lv = params.lin_v;
         m = weights[lv.b + lid];
-        for (var i = 0u; i < HIDDEN; i = i + 1u) {
-            m += weights[lv.w + i * HIDDEN + lid] * tile_w[h * CHANNELS + i];
+        let at = lv.w / 4u + lid;
+        for (var i4 = 0u; i4 < HIDDEN / 4u; i4 = i4 + 1u) {
+            let i = h * CHANNELS + 4u * i4;
+            let nbar = vec4<f32>(tile_w[i], tile_w[i + 1u], tile_w[i + 2u], tile_w[i + 3u]);
+            m += dot(weights4[at + i4 * HIDDEN], nbar);
         }
     }
     attended[(slot * params.modes + mode) * HIDDEN + lid] = m;

@@ -16,10 +16,12 @@ struct LinearAt { w: u32, b: u32, inputs: u32, outputs: u32 }
 struct NormAt { g: u32, b: u32, pad0: u32, pad1: u32 }
 struct MlpAt { first: LinearAt, norm: NormAt, second: LinearAt }
 
+// The same parameter buffer twice: scalars, and vec4s for Linears in input quads.
 @group(0) @binding(1) var<storage, read> weights: array<f32>;
+@group(0) @binding(9) var<storage, read> weights4: array<vec4<f32>>;
 
 var<workgroup> reduce_buf: array<f32, CHANNELS>;
-var<workgroup> staged: array<f32, STAGE>;
+var<workgroup> staged: array<vec4<f32>, STAGE / 4u>;
 
 // Sum of `v` over the workgroup (call from uniform control flow).
 fn group_sum(v: f32, lid: u32) -> f32 {
@@ -44,18 +46,24 @@ fn layer_norm(v: f32, lid: u32, n: NormAt) -> f32 {
     return d * inverseSqrt(variance + LN_EPS) * weights[n.g + lid] + weights[n.b + lid];
 }
 
+// Element i of the staged vector.
+fn staged_at(i: u32) -> f32 {
+    return staged[i / 4u][i % 4u];
+}
+
 // Makes lane `lid`'s value element `lid` of `staged` (elements past H keep what they held).
 fn stage(v: f32, lid: u32) {
     workgroupBarrier();
-    staged[lid] = v;
+    staged[lid / 4u][lid % 4u] = v;
     workgroupBarrier();
 }
 
-// Output `o` of a Linear applied to `staged[0..inputs]`.
+// Output `o` of a Linear (input quads, inputs a multiple of 4) applied to the staged vector.
 fn linear_out(l: LinearAt, o: u32) -> f32 {
     var acc = weights[l.b + o];
-    for (var i = 0u; i < l.inputs; i = i + 1u) {
-        acc += weights[l.w + i * l.outputs + o] * staged[i];
+    let at = l.w / 4u + o;
+    for (var i4 = 0u; i4 < l.inputs / 4u; i4 = i4 + 1u) {
+        acc += dot(weights4[at + i4 * l.outputs], staged[i4]);
     }
     return acc;
 }

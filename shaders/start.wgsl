@@ -14,6 +14,7 @@ struct StartParams {
 }
 
 @group(0) @binding(0) var<uniform> params: StartParams;
+// binding 9: weights4 (common.wgsl)
 @group(0) @binding(2) var<storage, read> embed: array<f32>;          // [S, K, D]
 @group(0) @binding(3) var<storage, read_write> state_x: array<f32>;  // [S, K, H]
 @group(0) @binding(4) var<storage, read_write> state_h: array<f32>;  // [S, K, H]
@@ -33,13 +34,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         workgroupBarrier();
         for (var i = lid; i < STAGE; i = i + CHANNELS) {
             if (start + i < d) {
-                staged[i] = embed[row * d + start + i];
+                staged[i / 4u][i % 4u] = embed[row * d + start + i];
             }
         }
         workgroupBarrier();
         let count = min(STAGE, d - start);
         for (var i = 0u; i < count; i = i + 1u) {
-            e0 += weights[fc.w + (start + i) * HIDDEN + lid] * staged[i];
+            e0 += weights[fc.w + (start + i) * HIDDEN + lid] * staged_at(i);
         }
     }
     let h = gru_step(params.gru_input, params.gru_hidden, e0, 0.0, lid);

@@ -35,7 +35,7 @@ fn block_splat(a: vec4<f32>, b: vec4<f32>) -> Block {
     return Block(a, b, a, b, a, b, a, b, a, b, a, b, a, b, a, b);
 }
 
-// x + h_r * (wa, wb) for every row r, h = (lo, hi) one scalar per row: one k-step of a product.
+// x + h_r * (wa, wb) for every row r, h = (lo, hi) one scalar per row (the 2-input layers).
 fn block_fma(x: Block, lo: vec4<f32>, hi: vec4<f32>, wa: vec4<f32>, wb: vec4<f32>) -> Block {
     var y: Block;
     y.r0a = fma(vec4<f32>(lo.x), wa, x.r0a);
@@ -195,13 +195,47 @@ fn block_store(x: Block, rg: u32, cg: u32) {
 }
 
 // x + A W over all 64 features k: A the tile in `act` (rows of this block), W^T at vec4
-// offset `w` of the neighbour weights (row k at w + 16 k).
+// offset `w` of the neighbour weights (row k at w + 16 k). The accumulators are plain locals.
 fn block_product(x: Block, rg: u32, cg: u32, w: u32) -> Block {
-    var y = x;
+    var r0a = x.r0a;
+    var r0b = x.r0b;
+    var r1a = x.r1a;
+    var r1b = x.r1b;
+    var r2a = x.r2a;
+    var r2b = x.r2b;
+    var r3a = x.r3a;
+    var r3b = x.r3b;
+    var r4a = x.r4a;
+    var r4b = x.r4b;
+    var r5a = x.r5a;
+    var r5b = x.r5b;
+    var r6a = x.r6a;
+    var r6b = x.r6b;
+    var r7a = x.r7a;
+    var r7b = x.r7b;
     for (var k = 0u; k < 64u; k = k + 1u) {
         let a = k * 16u + rg * 2u;
+        let lo = act[a];
+        let hi = act[a + 1u];
         let r = w + k * 16u + cg * 2u;
-        y = block_fma(y, act[a], act[a + 1u], nw.v[r], nw.v[r + 1u]);
+        let wa = nw.v[r];
+        let wb = nw.v[r + 1u];
+        r0a = fma(vec4<f32>(lo.x), wa, r0a);
+        r0b = fma(vec4<f32>(lo.x), wb, r0b);
+        r1a = fma(vec4<f32>(lo.y), wa, r1a);
+        r1b = fma(vec4<f32>(lo.y), wb, r1b);
+        r2a = fma(vec4<f32>(lo.z), wa, r2a);
+        r2b = fma(vec4<f32>(lo.z), wb, r2b);
+        r3a = fma(vec4<f32>(lo.w), wa, r3a);
+        r3b = fma(vec4<f32>(lo.w), wb, r3b);
+        r4a = fma(vec4<f32>(hi.x), wa, r4a);
+        r4b = fma(vec4<f32>(hi.x), wb, r4b);
+        r5a = fma(vec4<f32>(hi.y), wa, r5a);
+        r5b = fma(vec4<f32>(hi.y), wb, r5b);
+        r6a = fma(vec4<f32>(hi.z), wa, r6a);
+        r6b = fma(vec4<f32>(hi.z), wb, r6b);
+        r7a = fma(vec4<f32>(hi.w), wa, r7a);
+        r7b = fma(vec4<f32>(hi.w), wb, r7b);
     }
-    return y;
+    return Block(r0a, r0b, r1a, r1b, r2a, r2b, r3a, r3b, r4a, r4b, r5a, r5b, r6a, r6b, r7a, r7b);
 }

@@ -36,7 +36,7 @@ struct UpdateParams {
 @group(0) @binding(5) var<storage, read_write> traj: array<f32>;       // [S, K, T, 2]
 @group(0) @binding(6) var<storage, read_write> scale: array<f32>;      // [S, K, T, 2]
 
-// Writes decoder `mlp`'s 2 T/N outputs for this segment through `emit`.
+// Stages the hidden layer of decoder `mlp` applied to `din`.
 fn decoder_hidden(mlp: MlpAt, din: f32, lid: u32) -> f32 {
     stage(din, lid);
     let hidden = mlp_hidden(mlp, lid);
@@ -73,7 +73,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     }
     workgroupBarrier();
     for (var r = 0u; r < 4u; r = r + 1u) {
-        staged[r * HIDDEN + lid] = hidden[r];
+        staged[r * 16u + lid / 4u][lid % 4u] = hidden[r];
     }
     workgroupBarrier();
     let x2 = x1 + linear_out(params.ff_out, lid);

@@ -136,7 +136,8 @@ mod tests {
         let n = (2.0 * x - 0.3 + r * (-0.5 * h + 0.4)).tanh();
         let expect = (1.0 - z) * n + z * h;
         let got = gru_cell(&cell, &[x], &[h]);
-        assert!(close(got[0], expect), "{} vs {expect}", got[0]);
+        // The weights are f32, the formula above uses their f64 spellings: 1e-7 covers the gap.
+        assert!((got[0] - expect).abs() < 1e-7, "{} vs {expect}", got[0]);
         // Worked by hand: r = σ(-0.4) = 0.401312, z = σ(-0.65) = 0.342990,
         // n = tanh(1.3 + 0.401312 * 0.7) = tanh(1.580919) = 0.918745,
         // h' = 0.657010 * 0.918745 + 0.342990 * -0.6 = 0.397832.

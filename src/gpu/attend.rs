@@ -49,8 +49,8 @@ pub struct AttendParams {
     pub lin_v: LinearAt,
 }
 
-/// Bindings: params, weights, neighbour weights, lanes, scenes, anchors, x, attended, edges.
-const SLOTS: [(u32, Slot); 9] = [
+/// Bindings: params, weights, neighbour weights, lanes, scenes, anchors, x, attended, edges, weights again as vec4 (9).
+const SLOTS: [(u32, Slot); 10] = [
     (0, Slot::Params),
     (1, Slot::Read),
     (
@@ -65,6 +65,7 @@ const SLOTS: [(u32, Slot); 9] = [
     (6, Slot::Read),
     (7, Slot::Write),
     (8, Slot::Write),
+    (9, Slot::Read),
 ];
 
 pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {

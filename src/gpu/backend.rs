@@ -64,8 +64,8 @@ pub struct GpuBackend {
 /// What the kernels need of an adapter.
 fn requirements() -> Requirements {
     Requirements {
-        // attend.wgsl: weights, lanes, scenes, anchors, x, attended, edges.
-        storage_buffers_per_stage: 7,
+        // attend.wgsl: weights (twice), lanes, scenes, anchors, x, attended, edges.
+        storage_buffers_per_stage: 8,
         uniform_buffers_per_stage: 2,
         workgroup_storage_bytes: attend::WORKGROUP_BYTES,
         invocations_per_workgroup: CHANNELS.max(ELEMENTS),
@@ -211,6 +211,7 @@ impl GpuBackend {
                     b.x.buffer(),
                     b.h.buffer(),
                     b.scores.buffer(),
+                    main,
                 ],
             ),
             anchors: k.anchors.bind(
@@ -235,6 +236,7 @@ impl GpuBackend {
                     b.x.buffer(),
                     b.attended.buffer(),
                     b.edges.buffer(),
+                    main,
                 ],
             ),
             update: k.update.bind(
@@ -247,6 +249,7 @@ impl GpuBackend {
                     b.x.buffer(),
                     b.traj.buffer(),
                     b.scale.buffer(),
+                    main,
                 ],
             ),
             head: k.head.bind(
@@ -259,6 +262,7 @@ impl GpuBackend {
                     b.h.buffer(),
                     b.pi.buffer(),
                     b.scores.buffer(),
+                    main,
                 ],
             ),
         });

@@ -24,8 +24,8 @@ pub struct HeadParams {
     pub score: MlpAt,
 }
 
-/// Bindings: params, weights, active, x, h, pi, scores.
-const SLOTS: [(u32, Slot); 7] = [
+/// Bindings: params, weights, active, x, h, pi, scores, weights again as vec4 (9).
+const SLOTS: [(u32, Slot); 8] = [
     (0, Slot::Params),
     (1, Slot::Read),
     (2, Slot::Read),
@@ -33,6 +33,7 @@ const SLOTS: [(u32, Slot); 7] = [
     (4, Slot::Write),
     (5, Slot::Write),
     (6, Slot::Write),
+    (9, Slot::Read),
 ];
 
 pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {

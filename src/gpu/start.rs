@@ -26,14 +26,15 @@ pub struct StartParams {
     pub score: MlpAt,
 }
 
-/// Bindings: params, weights, embed, x, h, scores.
-const SLOTS: [(u32, Slot); 6] = [
+/// Bindings: params, weights, embed, x, h, scores, weights again as vec4 (9).
+const SLOTS: [(u32, Slot); 7] = [
     (0, Slot::Params),
     (1, Slot::Read),
     (2, Slot::Read),
     (3, Slot::Write),
     (4, Slot::Write),
     (5, Slot::Write),
+    (9, Slot::Read),
 ];
 
 pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {

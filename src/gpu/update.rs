@@ -36,8 +36,8 @@ pub struct UpdateParams {
     pub scale: MlpAt,
 }
 
-/// Bindings: params, weights, active, attended, x, traj, scale.
-const SLOTS: [(u32, Slot); 7] = [
+/// Bindings: params, weights, active, attended, x, traj, scale, weights again as vec4 (9).
+const SLOTS: [(u32, Slot); 8] = [
     (0, Slot::Params),
     (1, Slot::Read),
     (2, Slot::Read),
@@ -45,6 +45,7 @@ const SLOTS: [(u32, Slot); 7] = [
     (4, Slot::Write),
     (5, Slot::Write),
     (6, Slot::Write),
+    (9, Slot::Read),
 ];
 
 pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {

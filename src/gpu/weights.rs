@@ -1,7 +1,10 @@
 //! The model's parameters laid out for the kernels. Two buffers:
-//! - `main`: every parameter once, each Linear stored transposed (`[in][out]`, so that the lanes of
-//!   a workgroup, one per output channel, read consecutive words), except `lin_k`, kept row-major
-//!   because the attention kernel folds the query into it column by column;
+//! - `main`: every parameter once, each tensor starting on a 4-word boundary. A Linear with a
+//!   multiple of 4 inputs is stored in input quads (`[in / 4][out][4]`: output o reads 4 inputs
+//!   with one vec4 load, and the lanes of a workgroup, one per output, read consecutive vec4s);
+//!   one with other input counts (the 2-input lane MLPs, the embedding compressor) transposed
+//!   (`[in][out]`); `lin_k` row-major, because the attention kernel folds the query into it
+//!   column by column;
 //! - `neighbour`: per segment block, the parameters applied to every retrieved lane point, in the
 //!   order and `vec4` layout `attend.wgsl` reads them, one 256-byte-aligned region per block.
 //!
@@ -11,11 +14,12 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::model::{HIDDEN, LayerNorm, Linear, Mlp, Weights};
 
-/// A Linear in `main`: transposed weight at `w`, bias at `b`.
+/// A Linear in `main`: weight at `w` (input quads, or transposed when `inputs % 4 != 0`), bias
+/// at `b`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, Pod, Zeroable)]
 pub struct LinearAt {
-    /// Offset of `W^T` (`[inputs][outputs]`), words.
+    /// Offset of the weight, words (a multiple of 4).
     pub w: u32,
     /// Offset of the bias, words.
     pub b: u32,
@@ -105,17 +109,35 @@ impl Packer {
     }
 
     fn raw(&mut self, values: &[f32]) -> u32 {
+        self.data.resize(self.data.len().next_multiple_of(4), 0.0);
         let at = self.at();
         self.data.extend_from_slice(values);
         at
     }
 
+    /// Input quads when the input count allows, else `[in][out]`.
     fn transposed(&mut self, l: &Linear) -> LinearAt {
-        let w = self.at();
-        for i in 0..l.inputs {
-            self.data
-                .extend((0..l.outputs).map(|o| l.weight[o * l.inputs + i]));
+        if l.inputs % 4 != 0 {
+            return self.plain_transposed(l);
         }
+        let mut quads = Vec::with_capacity(l.weight.len());
+        for i4 in 0..l.inputs / 4 {
+            for o in 0..l.outputs {
+                quads.extend_from_slice(&l.weight[o * l.inputs + 4 * i4..][..4]);
+            }
+        }
+        let w = self.raw(&quads);
+        let b = self.raw(&l.bias);
+        LinearAt {
+            w,
+            b,
+            inputs: l.inputs as u32,
+            outputs: l.outputs as u32,
+        }
+    }
+
+    fn plain_transposed(&mut self, l: &Linear) -> LinearAt {
+        let w = self.raw(&transpose(l));
         let b = self.raw(&l.bias);
         LinearAt {
             w,
@@ -187,7 +209,7 @@ fn neighbour_region(block: &crate::model::SegmentBlock) -> Vec<f32> {
 impl PackedWeights {
     pub fn new(weights: &Weights) -> Self {
         let mut p = Packer { data: Vec::new() };
-        let fc_encoder = p.transposed(&weights.fc_encoder);
+        let fc_encoder = p.plain_transposed(&weights.fc_encoder);
         let pos_embed = p.raw(&weights.pos_embed);
         let blocks = weights
             .blocks
@@ -247,10 +269,30 @@ mod tests {
             bias: vec![7.0, 8.0, 9.0],
         };
         let at = p.transposed(&l);
-        assert_eq!(at.w, 1);
+        assert_eq!(at.w, 4, "tensors start on 4-word boundaries");
         // W^T[i][o] = W[o][i]
-        assert_eq!(&p.data[1..7], &[1.0, 3.0, 5.0, 2.0, 4.0, 6.0]);
+        assert_eq!(&p.data[4..10], &[1.0, 3.0, 5.0, 2.0, 4.0, 6.0]);
         assert_eq!(&p.data[at.b as usize..], &[7.0, 8.0, 9.0]);
+    }
+
+    #[test]
+    fn quad_layout_groups_four_inputs_per_output() {
+        let mut p = Packer { data: Vec::new() };
+        // 8 inputs, 2 outputs: W[o][i] = 10 o + i.
+        let l = Linear {
+            inputs: 8,
+            outputs: 2,
+            weight: (0..2)
+                .flat_map(|o| (0..8).map(move |i| (10 * o + i) as f32))
+                .collect(),
+            bias: vec![0.0; 2],
+        };
+        let at = p.transposed(&l);
+        let w = &p.data[at.w as usize..][..16];
+        // [i4][o][4]: quad 0 of output 0, quad 0 of output 1, quad 1 of output 0, ...
+        assert_eq!(&w[..4], &[0.0, 1.0, 2.0, 3.0]);
+        assert_eq!(&w[4..8], &[10.0, 11.0, 12.0, 13.0]);
+        assert_eq!(&w[8..12], &[4.0, 5.0, 6.0, 7.0]);
     }
 
     #[test]
