@@ -10,6 +10,7 @@ use wgpu::util::DeviceExt;
 use super::adapter::AdapterRequirement;
 use super::buffers::{ANCHOR_BYTES, BatchBuffers, BatchShape, LANE_BYTES, SCENE_BYTES};
 use super::context::{GpuContext, Requirements};
+use super::groups::BindGroups;
 use super::pipelines::{CHANNELS, ELEMENTS, Kernel, PARAMS_RECORD};
 use super::upload::{lane_records, scene_records};
 use super::weights::{NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, PackedWeights};
@@ -30,21 +31,12 @@ pub struct DispatchStats {
     pub submissions: u64,
 }
 
-struct Kernels {
-    start: Kernel,
-    anchors: Kernel,
-    attend: Kernel,
-    update: Kernel,
-    head: Kernel,
-}
-
-struct BindGroups {
-    generation: u64,
-    start: wgpu::BindGroup,
-    anchors: wgpu::BindGroup,
-    attend: wgpu::BindGroup,
-    update: wgpu::BindGroup,
-    head: wgpu::BindGroup,
+pub(super) struct Kernels {
+    pub(super) start: Kernel,
+    pub(super) anchors: Kernel,
+    pub(super) attend: Kernel,
+    pub(super) update: Kernel,
+    pub(super) head: Kernel,
 }
 
 pub struct GpuBackend {
@@ -196,76 +188,13 @@ impl GpuBackend {
         {
             return;
         }
-        let b = &self.buffers;
-        let (ctx, k) = (&self.ctx, &self.kernels);
-        let params = b.params.buffer();
-        let main = &self.weights_main;
-        self.groups = Some(BindGroups {
-            generation,
-            start: k.start.bind(
-                ctx,
-                &[
-                    params,
-                    main,
-                    b.embed.buffer(),
-                    b.x.buffer(),
-                    b.h.buffer(),
-                    b.scores.buffer(),
-                    main,
-                ],
-            ),
-            anchors: k.anchors.bind(
-                ctx,
-                &[
-                    params,
-                    b.active.buffer(),
-                    b.traj.buffer(),
-                    b.scenes.buffer(),
-                    b.anchors.buffer(),
-                ],
-            ),
-            attend: k.attend.bind(
-                ctx,
-                &[
-                    params,
-                    main,
-                    &self.weights_neighbour,
-                    b.lanes.buffer(),
-                    b.scenes.buffer(),
-                    b.anchors.buffer(),
-                    b.x.buffer(),
-                    b.attended.buffer(),
-                    b.edges.buffer(),
-                    main,
-                ],
-            ),
-            update: k.update.bind(
-                ctx,
-                &[
-                    params,
-                    main,
-                    b.active.buffer(),
-                    b.attended.buffer(),
-                    b.x.buffer(),
-                    b.traj.buffer(),
-                    b.scale.buffer(),
-                    main,
-                ],
-            ),
-            head: k.head.bind(
-                ctx,
-                &[
-                    params,
-                    main,
-                    b.active.buffer(),
-                    b.x.buffer(),
-                    b.h.buffer(),
-                    b.pi.buffer(),
-                    b.scores.buffer(),
-                    main,
-                ],
-            ),
-        });
+        self.groups = Some(BindGroups::new(
+            &self.ctx,
+            &self.kernels,
+            &self.buffers,
+            &self.weights_main,
+            &self.weights_neighbour,
+        ));
     }
 
     /// Writes params records, one per `PARAMS_RECORD` slot; returns each record's offset.

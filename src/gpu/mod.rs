@@ -10,6 +10,7 @@ mod attend;
 mod backend;
 pub mod buffers;
 pub mod context;
+mod groups;
 mod head;
 pub mod pipelines;
 mod start;
