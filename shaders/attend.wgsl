@@ -88,7 +88,7 @@ struct NeighbourWeights { v: array<vec4<f32>, 3424> }
 @group(0) @binding(8) var<storage, read_write> edges: array<i32>;      // [S, I', N, K]
 
 var<workgroup> act: array<vec4<f32>, 1024>;        // [H features][CHANNELS rows / 4] activation tile
-var<workgroup> tile_w: array<f32, 512>;             // [CHANNELS rows][MAX_HEADS] logits, then weights
+var<workgroup> tile_w: array<vec4<f32>, 128>;      // [CHANNELS rows][MAX_HEADS / 4] logits, then weights
 var<workgroup> folded_key: array<vec4<f32>, 128>;   // [MAX_HEADS][H / 4]
 var<workgroup> combos: array<vec4<f32>, 192>;       // [12 flag combinations][H / 4]: base + tables
 var<workgroup> in_plane: array<vec4<f32>, 64>;      // [4 inputs: f0.x, f0.y, f1.x, f1.y][rows / 4]
@@ -311,30 +311,36 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
                 l_hi = fma(vec4<f32>(k.w), act[at + 49u], l_hi);
             }
         }
-        let w_at = rg * 64u + cg;
-        tile_w[w_at] = l_lo.x;
-        tile_w[w_at + 8u] = l_lo.y;
-        tile_w[w_at + 16u] = l_lo.z;
-        tile_w[w_at + 24u] = l_lo.w;
-        tile_w[w_at + 32u] = l_hi.x;
-        tile_w[w_at + 40u] = l_hi.y;
-        tile_w[w_at + 48u] = l_hi.z;
-        tile_w[w_at + 56u] = l_hi.w;
+        let w_at = rg * 16u + cg / 4u;
+        let w_c = cg % 4u;
+        tile_w[w_at + 0u][w_c] = l_lo.x;
+        tile_w[w_at + 2u][w_c] = l_lo.y;
+        tile_w[w_at + 4u][w_c] = l_lo.z;
+        tile_w[w_at + 6u][w_c] = l_lo.w;
+        tile_w[w_at + 8u][w_c] = l_hi.x;
+        tile_w[w_at + 10u][w_c] = l_hi.y;
+        tile_w[w_at + 12u][w_c] = l_hi.z;
+        tile_w[w_at + 14u][w_c] = l_hi.w;
         workgroupBarrier();
 
         // 3c. Online softmax bookkeeping (lane = head): logits become weights exp(l - max).
         if (lid < heads) {
+            let at = lid / 4u;
+            let c = lid % 4u;
             var tile_max = NEG_BIG;
             for (var j = 0u; j < tile; j = j + 1u) {
-                tile_max = max(tile_max, tile_w[j * MAX_HEADS + lid]);
+                tile_max = max(tile_max, tile_w[2u * j + at][c]);
             }
             let old_max = run_max[lid];
             let new_max = max(old_max, tile_max);
             let fix = exp(old_max - new_max);
             var sum = run_sum[lid] * fix;
-            for (var j = 0u; j < tile; j = j + 1u) {
-                let p = exp(tile_w[j * MAX_HEADS + lid] - new_max);
-                tile_w[j * MAX_HEADS + lid] = p;
+            for (var j = 0u; j < CHANNELS; j = j + 1u) {
+                var p = 0.0;
+                if (j < tile) {
+                    p = exp(tile_w[2u * j + at][c] - new_max);
+                }
+                tile_w[2u * j + at][c] = p;
                 sum += p;
             }
             run_max[lid] = new_max;
@@ -346,11 +352,17 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         // 3d. Weighted sums (lane = channel): acc_h += sum_j p_hj n_j.
         acc_lo *= vec4<f32>(run_fix[0], run_fix[1], run_fix[2], run_fix[3]);
         acc_hi *= vec4<f32>(run_fix[4], run_fix[5], run_fix[6], run_fix[7]);
-        for (var j = 0u; j < tile; j = j + 1u) {
-            let v = vec4<f32>(act[lid * 16u + j / 4u][j % 4u]);
-            let w = j * MAX_HEADS;
-            acc_lo = fma(v, vec4<f32>(tile_w[w], tile_w[w + 1u], tile_w[w + 2u], tile_w[w + 3u]), acc_lo);
-            acc_hi = fma(v, vec4<f32>(tile_w[w + 4u], tile_w[w + 5u], tile_w[w + 6u], tile_w[w + 7u]), acc_hi);
+        for (var j4 = 0u; j4 < (tile + 3u) / 4u; j4 = j4 + 1u) {
+            let v = act[lid * 16u + j4];
+            let w = 8u * j4;
+            acc_lo = fma(vec4<f32>(v.x), tile_w[w], acc_lo);
+            acc_hi = fma(vec4<f32>(v.x), tile_w[w + 1u], acc_hi);
+            acc_lo = fma(vec4<f32>(v.y), tile_w[w + 2u], acc_lo);
+            acc_hi = fma(vec4<f32>(v.y), tile_w[w + 3u], acc_hi);
+            acc_lo = fma(vec4<f32>(v.z), tile_w[w + 4u], acc_lo);
+            acc_hi = fma(vec4<f32>(v.z), tile_w[w + 5u], acc_hi);
+            acc_lo = fma(vec4<f32>(v.w), tile_w[w + 6u], acc_lo);
+            acc_hi = fma(vec4<f32>(v.w), tile_w[w + 7u], acc_hi);
         }
         workgroupBarrier();
         let rest = queued - tile;
@@ -368,23 +380,24 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         let sums_hi = vec4<f32>(run_sum[4], run_sum[5], run_sum[6], run_sum[7]);
         let nbar_lo = acc_lo / sums_lo;
         let nbar_hi = acc_hi / sums_hi;
-        tile_w[lid] = nbar_lo.x;
-        tile_w[64u + lid] = nbar_lo.y;
-        tile_w[128u + lid] = nbar_lo.z;
-        tile_w[192u + lid] = nbar_lo.w;
-        tile_w[256u + lid] = nbar_hi.x;
-        tile_w[320u + lid] = nbar_hi.y;
-        tile_w[384u + lid] = nbar_hi.z;
-        tile_w[448u + lid] = nbar_hi.w;
+        // nbar[h][c] at tile_w[16 h + c / 4][c % 4].
+        let at = lid / 4u;
+        let c = lid % 4u;
+        tile_w[at][c] = nbar_lo.x;
+        tile_w[16u + at][c] = nbar_lo.y;
+        tile_w[32u + at][c] = nbar_lo.z;
+        tile_w[48u + at][c] = nbar_lo.w;
+        tile_w[64u + at][c] = nbar_hi.x;
+        tile_w[80u + at][c] = nbar_hi.y;
+        tile_w[96u + at][c] = nbar_hi.z;
+        tile_w[112u + at][c] = nbar_hi.w;
         workgroupBarrier();
         let h = lid / hd;
         let lv = params.lin_v;
         m = weights[lv.b + lid];
-        let at = lv.w / 4u + lid;
+        let w_at = lv.w / 4u + lid;
         for (var i4 = 0u; i4 < HIDDEN / 4u; i4 = i4 + 1u) {
-            let i = h * CHANNELS + 4u * i4;
-            let nbar = vec4<f32>(tile_w[i], tile_w[i + 1u], tile_w[i + 2u], tile_w[i + 3u]);
-            m += dot(weights4[at + i4 * HIDDEN], nbar);
+            m += dot(weights4[w_at + i4 * HIDDEN], tile_w[16u * h + i4]);
         }
     }
     attended[(slot * params.modes + mode) * HIDDEN + lid] = m;
