@@ -20,22 +20,20 @@ struct MlpAt { first: LinearAt, norm: NormAt, second: LinearAt }
 @group(0) @binding(1) var<storage, read> weights: array<f32>;
 @group(0) @binding(9) var<storage, read> weights4: array<vec4<f32>>;
 
-var<workgroup> reduce_buf: array<f32, CHANNELS>;
+var<workgroup> reduce_buf: array<vec4<f32>, CHANNELS / 4u>;
 var<workgroup> staged: array<vec4<f32>, STAGE / 4u>;
 
-// Sum of `v` over the workgroup (call from uniform control flow).
+// Sum of `v` over the workgroup (call from uniform control flow). Every invocation adds the
+// same values in the same order, so all of them hold the same total; two barriers in all.
 fn group_sum(v: f32, lid: u32) -> f32 {
-    reduce_buf[lid] = v;
+    reduce_buf[lid / 4u][lid % 4u] = v;
     workgroupBarrier();
-    for (var s = CHANNELS / 2u; s > 0u; s = s >> 1u) {
-        if (lid < s) {
-            reduce_buf[lid] += reduce_buf[lid + s];
-        }
-        workgroupBarrier();
+    var total = vec4<f32>(0.0);
+    for (var i = 0u; i < CHANNELS / 4u; i = i + 1u) {
+        total += reduce_buf[i];
     }
-    let total = reduce_buf[0];
     workgroupBarrier();
-    return total;
+    return total.x + total.y + total.z + total.w;
 }
 
 // LayerNorm over the H channels, lane `lid` holding channel `lid`.
