@@ -1,7 +1,9 @@
 //! Side-by-side throughput of the GPU path and the CPU reference on one scene batch:
 //! `cargo run --release --example gpu_throughput -- [case] [repeats]` (default bench32, 5),
 //! with the case's weights and scenes from tests/fixtures, fixed iterations. Prints the median
-//! milliseconds per batch and scenes per second of each path, measured in the same run.
+//! milliseconds per batch and scenes per second of each path, measured in the same run, and the
+//! CPU time each path used per batch (all threads; on a shared machine the steadier figure).
+//! `GPU_ONLY=1` skips the CPU reference.
 
 use std::path::Path;
 use std::sync::Arc;

@@ -7,9 +7,11 @@
 //   2. Retrieval: the scene's lane points are tested CHANNELS at a time (f32, strict
 //      |p - a| < radius); hits are compacted in order into a queue (prefix sum in workgroup
 //      memory). Every point is tested once, nothing is capped: the count is exact.
-//   3. Each full tile of queued neighbours (lane = neighbour): n_j in registers, written only to
-//      workgroup memory with its per-head logits; an online softmax per head folds the tile into
-//      running sums nbar_h = sum_j alpha_j n_j.
+//   3. Each tile of up to CHANNELS queued neighbours is encoded as a 64 x 64 activation tile:
+//      every invocation owns an 8 x 8 register block (tile.wgsl) of each layer's output, the
+//      products read the previous layer from workgroup memory and the weights from a uniform
+//      region; n_j never leaves workgroup memory. Per-head logits kq_h . n_j, then an online
+//      softmax per head folds the tile into running sums nbar_h = sum_j alpha_j n_j.
 //   4. Epilogue (lane = channel): m = W_v_h nbar_h + b_v_h per head (sum alpha = 1), or 0 when
 //      nothing was retrieved. Writes m and the neighbour count (the `edges` output).
 // Dispatcher: src/gpu/attend.rs. Per-neighbour weights come from a uniform region laid out by
