@@ -219,20 +219,22 @@ impl GpuBackend {
         Ok(offsets)
     }
 
-    /// Submits `encoder` after copying `bytes` of `source` into staging, and reads them back.
+    /// Submits `encoder` after copying the first `bytes` of each buffer in `copies` into staging,
+    /// one after another, and reads them back.
     fn submit_and_read(
         &mut self,
         mut encoder: wgpu::CommandEncoder,
-        copies: &[(&'static str, u64)],
+        copies: &[(Readback, u64)],
     ) -> Result<Vec<u8>> {
         let mut at = 0;
-        for &(name, bytes) in copies {
-            let source = match name {
-                "traj" => self.buffers.traj.buffer(),
-                "scale" => self.buffers.scale.buffer(),
-                "pi" => self.buffers.pi.buffer(),
-                "edges" => self.buffers.edges.buffer(),
-                _ => self.buffers.scores.buffer(),
+        for &(what, bytes) in copies {
+            let b = &self.buffers;
+            let source = match what {
+                Readback::Traj => b.traj.buffer(),
+                Readback::Scale => b.scale.buffer(),
+                Readback::Pi => b.pi.buffer(),
+                Readback::Edges => b.edges.buffer(),
+                Readback::Scores => b.scores.buffer(),
             };
             if bytes > 0 {
                 encoder.copy_buffer_to_buffer(source, 0, self.buffers.staging.buffer(), at, bytes);
@@ -249,6 +251,16 @@ impl GpuBackend {
             Error::Device("the GPU backend was asked to iterate before start".into())
         })
     }
+}
+
+/// Buffers read back to the host, packed one after another into staging.
+#[derive(Debug, Clone, Copy)]
+enum Readback {
+    Traj,
+    Scale,
+    Pi,
+    Edges,
+    Scores,
 }
 
 fn floats(bytes: &[u8]) -> Vec<f32> {
@@ -332,7 +344,7 @@ impl Backend for GpuBackend {
                 k as u32,
             );
         }
-        let bytes = self.submit_and_read(encoder, &[("scores", (s * k * 4) as u64)])?;
+        let bytes = self.submit_and_read(encoder, &[(Readback::Scores, (s * k * 4) as u64)])?;
         Ok(floats(&bytes))
     }
 
@@ -432,7 +444,7 @@ impl Backend for GpuBackend {
         }
         self.stats.scene_iterations += a as u64;
         self.stats.refinement_dispatches += 2 + 2 * n as u64;
-        let bytes = self.submit_and_read(encoder, &[("scores", (a * k * 4) as u64)])?;
+        let bytes = self.submit_and_read(encoder, &[(Readback::Scores, (a * k * 4) as u64)])?;
         Ok(floats(&bytes))
     }
 
@@ -448,10 +460,10 @@ impl Backend for GpuBackend {
         }
         let encoder = self.ctx.device.create_command_encoder(&Default::default());
         let copies = [
-            ("traj", traj),
-            ("scale", traj),
-            ("pi", s * k * 4),
-            ("edges", edges),
+            (Readback::Traj, traj),
+            (Readback::Scale, traj),
+            (Readback::Pi, s * k * 4),
+            (Readback::Edges, edges),
         ];
         let bytes = self.submit_and_read(encoder, &copies)?;
         let (traj_b, rest) = bytes.split_at(traj as usize);
