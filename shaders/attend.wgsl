@@ -1,0 +1,410 @@
+// Retrieval, context encoding and cross-attention for one segment block (MODEL.md iteration
+// step 3, up to `m`), fused: one workgroup per (mode, active scene) anchor.
+//   1. Prologue (lane = channel): xn = norm1(x), q = lin_q(xn), the per-head folded key
+//      kq_h = W_k_h^T q_h / sqrt(d) (so keys are never formed: q.(W_k n + b_k) differs from
+//      kq.n by a per-head constant, which softmax ignores), and the per-anchor part of the edge
+//      embedding, base = u_2 + second-layer biases of the two lane-point MLPs.
+//   2. Retrieval: the scene's lane points are tested CHANNELS at a time (f32, strict
+//      |p - a| < radius); hits are compacted in order into a queue (prefix sum in workgroup
+//      memory). Every point is tested once, nothing is capped: the count is exact.
+//   3. Each tile of up to CHANNELS queued neighbours is encoded as a 64 x 64 activation tile:
+//      every invocation owns an 8 x 8 register block (tile.wgsl) of each layer's output, the
+//      products read the previous layer from workgroup memory and the weights from a uniform
+//      region; n_j never leaves workgroup memory. Per-head logits kq_h . n_j, then an online
+//      softmax per head folds the tile into running sums nbar_h = sum_j alpha_j n_j.
+//   4. Epilogue (lane = channel): m = W_v_h nbar_h + b_v_h per head (sum alpha = 1), or 0 when
+//      nothing was retrieved. Writes m and the neighbour count (the `edges` output).
+// Dispatcher: src/gpu/attend.rs. Per-neighbour weights come from a uniform region laid out by
+// src/gpu/weights.rs (`neighbour_region`).
+
+const MAX_HEADS: u32 = 8u;
+const PAD_STRIDE: u32 = 65u;  // CHANNELS + 1: rows of the neighbour tile, padded
+const NEG_BIG: f32 = -3.0e38;
+
+struct AttendParams {
+    modes: u32,           // K
+    segments: u32,        // N
+    segment: u32,         // s, this block
+    iteration: u32,       // i (0-based)
+    max_iterations: u32,  // I', rows of `edges` per scene
+    heads: u32,           // attention heads (<= MAX_HEADS)
+    head_dim: u32,        // H / heads
+    key_scale: f32,       // 1 / sqrt(head_dim)
+    origin_mlp: MlpAt,    // lane_embed.module_list.2
+    lane_bias0: u32,      // offset of module_list.0's second-layer bias
+    lane_bias1: u32,      // offset of module_list.1's second-layer bias
+    pad0: u32,
+    pad1: u32,
+    norm1: NormAt,
+    lin_q: LinearAt,
+    lin_k: LinearAt,      // row-major
+    lin_v: LinearAt,
+}
+
+struct Lane {
+    position: vec2<f32>,  // scene frame, metres
+    vector: vec2<f32>,    // next point minus this one, metres
+    flags: u32,           // bit 0 intersection, bits 1-2 turn direction, bit 3 traffic control
+    pad: u32,
+}
+
+struct Scene {
+    origin: vec2<f32>,
+    rotation: vec2<f32>,
+    lanes: vec2<u32>,
+    pad: vec2<u32>,
+}
+
+struct Anchor {
+    position: vec2<f32>,
+    heading: vec2<f32>,
+    radius: f32,
+    scene: u32,
+    pad: vec2<u32>,
+}
+
+// vec4 offsets of the neighbour region (weights.rs, NEIGHBOUR_WORDS = 3424 vec4).
+const IN0: u32 = 0u;       // module_list.0 first layer: W^T rows x, y; bias; LN gamma; LN beta
+const IN1: u32 = 80u;      // module_list.1, same layout
+const SECOND0: u32 = 160u; // module_list.0 second layer W^T [64][64]
+const SECOND1: u32 = 1184u;
+const E_INT: u32 = 2208u;  // [2][64]
+const E_TURN: u32 = 2240u; // [3][64]
+const E_TC: u32 = 2288u;   // [2][64]
+const AGG_G: u32 = 2320u;
+const AGG_B: u32 = 2336u;
+const AGG_W: u32 = 2352u;  // W^T [64][64]
+const AGG_BIAS: u32 = 3376u;
+const OUT_G: u32 = 3392u;
+const OUT_B: u32 = 3408u;
+
+struct NeighbourWeights { v: array<vec4<f32>, 3424> }
+
+@group(0) @binding(0) var<uniform> params: AttendParams;
+@group(0) @binding(2) var<uniform> nw: NeighbourWeights;
+@group(0) @binding(3) var<storage, read> lanes: array<Lane>;
+@group(0) @binding(4) var<storage, read> scenes: array<Scene>;
+@group(0) @binding(5) var<storage, read> anchors: array<Anchor>;       // [A, N, K]
+@group(0) @binding(6) var<storage, read> state_x: array<f32>;          // [S, K, H]
+@group(0) @binding(7) var<storage, read_write> attended: array<f32>;   // [A, K, H]
+@group(0) @binding(8) var<storage, read_write> edges: array<i32>;      // [S, I', N, K]
+
+var<workgroup> act: array<vec4<f32>, 1024>;        // [H features][CHANNELS rows / 4] activation tile
+var<workgroup> tile_w: array<vec4<f32>, 128>;      // [CHANNELS rows][MAX_HEADS / 4] logits, then weights
+var<workgroup> folded_key: array<vec4<f32>, 128>;   // [MAX_HEADS][H / 4]
+var<workgroup> combos: array<vec4<f32>, 192>;       // [12 flag combinations][H / 4]: base + tables
+var<workgroup> in_plane: array<vec4<f32>, 64>;      // [4 inputs: f0.x, f0.y, f1.x, f1.y][rows / 4]
+var<workgroup> in_combo: array<u32, 64>;            // flag combination of each row
+var<workgroup> queue: array<u32, 128>;              // 2 x CHANNELS lane-point indices
+var<workgroup> scan: array<u32, CHANNELS>;
+var<workgroup> run_max: array<f32, MAX_HEADS>;
+var<workgroup> run_sum: array<f32, MAX_HEADS>;
+var<workgroup> run_fix: array<f32, MAX_HEADS>;
+var<workgroup> lane_range: vec2<u32>;
+var<workgroup> found_now: u32;
+
+fn rotate_into(v: vec2<f32>, heading: vec2<f32>) -> vec2<f32> {
+    return vec2<f32>(heading.x * v.x + heading.y * v.y, -heading.y * v.x + heading.x * v.y);
+}
+
+// ReLU(LayerNorm(W f + b)) of a 2-input layer (region at vec4 offset `at`) for this block's
+// rows; the inputs are planes `plane` (x) and `plane + 1` (y) of `in_plane`.
+fn first_layer(at: u32, plane: u32, rg: u32, cg: u32) -> Block {
+    let c = cg * 2u;
+    var b = block_splat(nw.v[at + 32u + c], nw.v[at + 33u + c]);
+    let x = plane * 16u + rg * 2u;
+    b = block_fma(b, in_plane[x], in_plane[x + 1u], nw.v[at + c], nw.v[at + 1u + c]);
+    b = block_fma(b, in_plane[x + 16u], in_plane[x + 17u], nw.v[at + 16u + c], nw.v[at + 17u + c]);
+    b = block_layer_norm(b, rg, cg, nw.v[at + 48u + c], nw.v[at + 49u + c], nw.v[at + 64u + c], nw.v[at + 65u + c]);
+    return block_relu(b);
+}
+
+// The per-row starting value of z: base + the row's three categorical embeddings.
+fn combo_block(rg: u32, cg: u32) -> Block {
+    let j = rg * 8u;
+    let c = cg * 2u;
+    var b: Block;
+    let f0 = in_combo[j + 0u] * 16u + c;
+    b.r0a = combos[f0];
+    b.r0b = combos[f0 + 1u];
+    let f1 = in_combo[j + 1u] * 16u + c;
+    b.r1a = combos[f1];
+    b.r1b = combos[f1 + 1u];
+    let f2 = in_combo[j + 2u] * 16u + c;
+    b.r2a = combos[f2];
+    b.r2b = combos[f2 + 1u];
+    let f3 = in_combo[j + 3u] * 16u + c;
+    b.r3a = combos[f3];
+    b.r3b = combos[f3 + 1u];
+    let f4 = in_combo[j + 4u] * 16u + c;
+    b.r4a = combos[f4];
+    b.r4b = combos[f4 + 1u];
+    let f5 = in_combo[j + 5u] * 16u + c;
+    b.r5a = combos[f5];
+    b.r5b = combos[f5 + 1u];
+    let f6 = in_combo[j + 6u] * 16u + c;
+    b.r6a = combos[f6];
+    b.r6b = combos[f6 + 1u];
+    let f7 = in_combo[j + 7u] * 16u + c;
+    b.r7a = combos[f7];
+    b.r7b = combos[f7 + 1u];
+    return b;
+}
+
+// n_j for every queued row of the tile, left in `act` ([feature][row]).
+fn encode_tile(rg: u32, cg: u32) {
+    let h0 = first_layer(IN0, 0u, rg, cg);
+    block_store(h0, rg, cg);
+    workgroupBarrier();
+    var z = block_product(combo_block(rg, cg), rg, cg, SECOND0);
+    workgroupBarrier();
+    let h1 = first_layer(IN1, 2u, rg, cg);
+    block_store(h1, rg, cg);
+    workgroupBarrier();
+    z = block_product(z, rg, cg, SECOND1);
+    let c = cg * 2u;
+    z = block_relu(block_layer_norm(z, rg, cg, nw.v[AGG_G + c], nw.v[AGG_G + 1u + c], nw.v[AGG_B + c], nw.v[AGG_B + 1u + c]));
+    workgroupBarrier();
+    block_store(z, rg, cg);
+    workgroupBarrier();
+    var n = block_product(block_splat(nw.v[AGG_BIAS + c], nw.v[AGG_BIAS + 1u + c]), rg, cg, AGG_W);
+    n = block_layer_norm(n, rg, cg, nw.v[OUT_G + c], nw.v[OUT_G + 1u + c], nw.v[OUT_B + c], nw.v[OUT_B + 1u + c]);
+    workgroupBarrier();
+    block_store(n, rg, cg);
+    workgroupBarrier();
+}
+
+@compute @workgroup_size(CHANNELS)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let mode = wg.x;
+    let slot = wg.y;
+    let a = anchors[(slot * params.segments + params.segment) * params.modes + mode];
+    let scene = a.scene;
+    let heads = params.heads;
+    let hd = params.head_dim;
+    // Block coordinates of this invocation in a 64 x 64 tile.
+    let rg = lid / 8u;
+    let cg = lid % 8u;
+
+    // 1. Prologue (lane = channel).
+    if (lid == 0u) {
+        lane_range = scenes[scene].lanes;
+    }
+    let xn = layer_norm(state_x[(scene * params.modes + mode) * HIDDEN + lid], lid, params.norm1);
+    stage(xn, lid);
+    let q = linear_out(params.lin_q, lid);
+    stage(q, lid);
+    for (var h = 0u; h < MAX_HEADS; h = h + 1u) {
+        var key = 0.0;
+        if (h < heads) {
+            for (var c = h * hd; c < (h + 1u) * hd; c = c + 1u) {
+                key += weights[params.lin_k.w + c * HIDDEN + lid] * staged_at(c);
+            }
+        }
+        folded_key[h * 16u + lid / 4u][lid % 4u] = key * params.key_scale;
+    }
+    let m2 = params.origin_mlp;
+    let f2 = rotate_into(scenes[scene].origin - a.position, a.heading);
+    let first = weights[m2.first.b + lid] + weights[m2.first.w + lid] * f2.x
+        + weights[m2.first.w + HIDDEN + lid] * f2.y;
+    let hidden = max(layer_norm(first, lid, m2.norm), 0.0);
+    stage(hidden, lid);
+    let u2 = linear_out(m2.second, lid);
+    let base = u2 + weights[params.lane_bias0 + lid] + weights[params.lane_bias1 + lid];
+    for (var f = 0u; f < 12u; f = f + 1u) {
+        let is_int = f / 6u;
+        let turn = (f / 2u) % 3u;
+        let is_tc = f % 2u;
+        let e = nw.v[E_INT + is_int * 16u + lid / 4u][lid % 4u]
+            + nw.v[E_TURN + turn * 16u + lid / 4u][lid % 4u]
+            + nw.v[E_TC + is_tc * 16u + lid / 4u][lid % 4u];
+        combos[f * 16u + lid / 4u][lid % 4u] = base + e;
+    }
+    if (lid < MAX_HEADS) {
+        run_max[lid] = NEG_BIG;
+        run_sum[lid] = 1.0;
+        run_fix[lid] = 1.0;
+        if (lid < heads) {
+            run_sum[lid] = 0.0;
+        }
+    }
+    var acc_lo = vec4<f32>(0.0);  // heads 0-3 of channel lid: sum_j alpha_j n_j
+    var acc_hi = vec4<f32>(0.0);  // heads 4-7
+    let range = workgroupUniformLoad(&lane_range);
+
+    var queued = 0u;
+    var next = range.x;
+    var total = 0u;
+    loop {
+        // 2. Retrieval: fill the queue up to a full tile.
+        loop {
+            if (queued >= CHANNELS || next >= range.y) {
+                break;
+            }
+            let index = next + lid;
+            var hit = 0u;
+            if (index < range.y) {
+                let d = lanes[index].position - a.position;
+                if (sqrt(d.x * d.x + d.y * d.y) < a.radius) {
+                    hit = 1u;
+                }
+            }
+            scan[lid] = hit;
+            workgroupBarrier();
+            for (var off = 1u; off < CHANNELS; off = off << 1u) {
+                var add = 0u;
+                if (lid >= off) {
+                    add = scan[lid - off];
+                }
+                workgroupBarrier();
+                scan[lid] += add;
+                workgroupBarrier();
+            }
+            if (hit == 1u) {
+                queue[queued + scan[lid] - 1u] = index;
+            }
+            if (lid == CHANNELS - 1u) {
+                found_now = scan[lid];
+            }
+            let found = workgroupUniformLoad(&found_now);
+            queued += found;
+            total += found;
+            next += CHANNELS;
+        }
+        if (queued == 0u) {
+            break;
+        }
+        let tile = min(queued, CHANNELS);
+        workgroupBarrier();
+
+        // 3a. Edge inputs of row lid, then the tile's embeddings n_j into `act`.
+        var f0 = vec2<f32>(0.0);
+        var f1 = vec2<f32>(0.0);
+        var combo = 0u;
+        if (lid < tile) {
+            let lane = lanes[queue[lid]];
+            f0 = rotate_into(lane.vector, a.heading);
+            f1 = rotate_into(lane.position - a.position, a.heading);
+            let turn = (lane.flags >> 1u) & 3u;
+            combo = (lane.flags & 1u) * 6u + turn * 2u + ((lane.flags >> 3u) & 1u);
+        }
+        in_plane[lid / 4u][lid % 4u] = f0.x;
+        in_plane[16u + lid / 4u][lid % 4u] = f0.y;
+        in_plane[32u + lid / 4u][lid % 4u] = f1.x;
+        in_plane[48u + lid / 4u][lid % 4u] = f1.y;
+        in_combo[lid] = combo;
+        workgroupBarrier();
+        encode_tile(rg, cg);
+
+        // 3b. Logits: rows rg*8.. for head cg (lane), l = kq_h . n_j.
+        var l_lo = vec4<f32>(0.0);
+        var l_hi = vec4<f32>(0.0);
+        if (cg < heads) {
+            for (var i4 = 0u; i4 < 16u; i4 = i4 + 1u) {
+                let k = folded_key[cg * 16u + i4];
+                let at = i4 * 64u + rg * 2u;
+                l_lo = fma(vec4<f32>(k.x), act[at], l_lo);
+                l_hi = fma(vec4<f32>(k.x), act[at + 1u], l_hi);
+                l_lo = fma(vec4<f32>(k.y), act[at + 16u], l_lo);
+                l_hi = fma(vec4<f32>(k.y), act[at + 17u], l_hi);
+                l_lo = fma(vec4<f32>(k.z), act[at + 32u], l_lo);
+                l_hi = fma(vec4<f32>(k.z), act[at + 33u], l_hi);
+                l_lo = fma(vec4<f32>(k.w), act[at + 48u], l_lo);
+                l_hi = fma(vec4<f32>(k.w), act[at + 49u], l_hi);
+            }
+        }
+        let w_at = rg * 16u + cg / 4u;
+        let w_c = cg % 4u;
+        tile_w[w_at + 0u][w_c] = l_lo.x;
+        tile_w[w_at + 2u][w_c] = l_lo.y;
+        tile_w[w_at + 4u][w_c] = l_lo.z;
+        tile_w[w_at + 6u][w_c] = l_lo.w;
+        tile_w[w_at + 8u][w_c] = l_hi.x;
+        tile_w[w_at + 10u][w_c] = l_hi.y;
+        tile_w[w_at + 12u][w_c] = l_hi.z;
+        tile_w[w_at + 14u][w_c] = l_hi.w;
+        workgroupBarrier();
+
+        // 3c. Online softmax bookkeeping (lane = head): logits become weights exp(l - max).
+        if (lid < heads) {
+            let at = lid / 4u;
+            let c = lid % 4u;
+            var tile_max = NEG_BIG;
+            for (var j = 0u; j < tile; j = j + 1u) {
+                tile_max = max(tile_max, tile_w[2u * j + at][c]);
+            }
+            let old_max = run_max[lid];
+            let new_max = max(old_max, tile_max);
+            let fix = exp(old_max - new_max);
+            var sum = run_sum[lid] * fix;
+            for (var j = 0u; j < CHANNELS; j = j + 1u) {
+                var p = 0.0;
+                if (j < tile) {
+                    p = exp(tile_w[2u * j + at][c] - new_max);
+                }
+                tile_w[2u * j + at][c] = p;
+                sum += p;
+            }
+            run_max[lid] = new_max;
+            run_sum[lid] = sum;
+            run_fix[lid] = fix;
+        }
+        workgroupBarrier();
+
+        // 3d. Weighted sums (lane = channel): acc_h += sum_j p_hj n_j.
+        acc_lo *= vec4<f32>(run_fix[0], run_fix[1], run_fix[2], run_fix[3]);
+        acc_hi *= vec4<f32>(run_fix[4], run_fix[5], run_fix[6], run_fix[7]);
+        for (var j4 = 0u; j4 < (tile + 3u) / 4u; j4 = j4 + 1u) {
+            let v = act[lid * 16u + j4];
+            let w = 8u * j4;
+            acc_lo = fma(vec4<f32>(v.x), tile_w[w], acc_lo);
+            acc_hi = fma(vec4<f32>(v.x), tile_w[w + 1u], acc_hi);
+            acc_lo = fma(vec4<f32>(v.y), tile_w[w + 2u], acc_lo);
+            acc_hi = fma(vec4<f32>(v.y), tile_w[w + 3u], acc_hi);
+            acc_lo = fma(vec4<f32>(v.z), tile_w[w + 4u], acc_lo);
+            acc_hi = fma(vec4<f32>(v.z), tile_w[w + 5u], acc_hi);
+            acc_lo = fma(vec4<f32>(v.w), tile_w[w + 6u], acc_lo);
+            acc_hi = fma(vec4<f32>(v.w), tile_w[w + 7u], acc_hi);
+        }
+        workgroupBarrier();
+        let rest = queued - tile;
+        if (lid < rest) {
+            queue[lid] = queue[CHANNELS + lid];
+        }
+        workgroupBarrier();
+        queued = rest;
+    }
+
+    // 4. Epilogue (lane = channel): m = W_v_h nbar_h + b_v_h.
+    var m = 0.0;
+    if (total > 0u) {
+        let sums_lo = vec4<f32>(run_sum[0], run_sum[1], run_sum[2], run_sum[3]);
+        let sums_hi = vec4<f32>(run_sum[4], run_sum[5], run_sum[6], run_sum[7]);
+        let nbar_lo = acc_lo / sums_lo;
+        let nbar_hi = acc_hi / sums_hi;
+        // nbar[h][c] at tile_w[16 h + c / 4][c % 4].
+        let at = lid / 4u;
+        let c = lid % 4u;
+        tile_w[at][c] = nbar_lo.x;
+        tile_w[16u + at][c] = nbar_lo.y;
+        tile_w[32u + at][c] = nbar_lo.z;
+        tile_w[48u + at][c] = nbar_lo.w;
+        tile_w[64u + at][c] = nbar_hi.x;
+        tile_w[80u + at][c] = nbar_hi.y;
+        tile_w[96u + at][c] = nbar_hi.z;
+        tile_w[112u + at][c] = nbar_hi.w;
+        workgroupBarrier();
+        let h = lid / hd;
+        let lv = params.lin_v;
+        m = weights[lv.b + lid];
+        let w_at = lv.w / 4u + lid;
+        for (var i4 = 0u; i4 < HIDDEN / 4u; i4 = i4 + 1u) {
+            m += dot(weights4[w_at + i4 * HIDDEN], tile_w[16u * h + i4]);
+        }
+    }
+    attended[(slot * params.modes + mode) * HIDDEN + lid] = m;
+    if (lid == 0u) {
+        let row = (scene * params.max_iterations + params.iteration) * params.segments + params.segment;
+        edges[row * params.modes + mode] = i32(total);
+    }
+}
