@@ -2,7 +2,8 @@
 //! computes it, with the paper's scene-adaptive inference.
 //!
 //! Layers, bottom up: [`tensor_file`] (safetensors I/O), [`model`] (configuration and weights),
-//! [`scene`] (scene batches and outputs), [`cpu`] (the reference path), [`schedule`] (adaptive
+//! [`scene`] (scene batches and outputs), [`cpu`] (the reference path), [`fused`] (the fast CPU
+//! path), [`gpu`] (WGSL kernels on any wgpu adapter), [`schedule`] (adaptive
 //! refinement over any backend), [`metrics`] (accuracy), [`flops`] (compute spent).
 //! Beside them: [`data`] (synthetic scenes and the built-in backbone), [`demo`] (the demo's
 //! runs, table and pictures), [`rng`] (a value-stable random generator).
@@ -14,6 +15,7 @@ pub mod engine;
 pub mod error;
 pub mod flops;
 pub mod fused;
+pub mod gpu;
 pub mod metrics;
 pub mod model;
 pub mod rng;
