@@ -8,7 +8,7 @@ use clap::Args;
 use smartrefine::Result;
 use smartrefine::data::synth::SynthConfig;
 use smartrefine::demo::{
-    DemoOptions, Provenance, render_table, render_transitions, run as run_demo,
+    DemoOptions, Provenance, TableStyle, render_table, render_transitions, run as run_demo,
 };
 use smartrefine::engine::Device;
 use smartrefine::schedule::ScoreReduce;
@@ -48,6 +48,9 @@ pub struct DemoArgs {
     /// Scene pictures to draw.
     #[arg(long, default_value_t = 4)]
     pictures: usize,
+    /// Print the tables as Markdown (for documents) instead of aligned text.
+    #[arg(long)]
+    markdown: bool,
 }
 
 /// `weights/<name>` under the working directory, else under the source checkout.
@@ -137,6 +140,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
         Provenance::Trained => println!("{}", trained_note(&weights)?),
     }
     let report = run_demo(&options)?;
+    let style = if args.markdown {
+        TableStyle::Markdown
+    } else {
+        TableStyle::Text
+    };
     println!("device: {}", report.device);
     println!(
         "scene generation (maps, driving, backbone): {:.0} scenes/s\n",
@@ -153,7 +161,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 .join(", ")
         );
     }
-    print!("{}", render_table(&report.rows));
+    print!("{}", render_table(&report.rows, style));
     println!(
         "\nminADE/minFDE in metres over the best of {} modes; MR: minFDE > 2 m; brier-minFDE adds \
          (1 - p_best)^2.\nMFLOPs per scene: refinement only, counted from the real neighbour and \
@@ -166,7 +174,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
          trajectories by their own FDE,\nchanges beyond 1 cm; the last columns: scenes whose \
          quality score fell (held) at that iteration, and how many of them got worse:\n"
     );
-    print!("{}", render_transitions(&report.transitions));
+    print!("{}", render_transitions(&report.transitions, style));
     println!("\npictures:");
     for p in &report.pictures {
         println!("  {}", p.display());

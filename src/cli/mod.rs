@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand};
 use smartrefine::Result;
 use smartrefine::engine::Device;
-use smartrefine::schedule::{Policy, ScoreReduce};
+use smartrefine::schedule::{DEFAULT_REDUCE, DEFAULT_THRESHOLD, Policy, ScoreReduce};
 
 #[derive(Parser)]
 #[command(
@@ -60,7 +60,7 @@ pub fn run(cli: Cli) -> Result<()> {
 #[derive(Args, Clone)]
 pub struct PolicyArgs {
     /// Skip a scene whose initial quality score is above this.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = DEFAULT_THRESHOLD)]
     pub threshold: f32,
     /// Iterations at most (default: the iterations the weights were trained with).
     #[arg(long)]
@@ -69,7 +69,7 @@ pub struct PolicyArgs {
     #[arg(long)]
     pub fixed: bool,
     /// How a scene's per-mode scores become one: mean, max or min.
-    #[arg(long, default_value_t = ScoreReduce::Mean)]
+    #[arg(long, default_value_t = DEFAULT_REDUCE)]
     pub score_reduce: ScoreReduce,
 }
 

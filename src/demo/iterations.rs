@@ -7,6 +7,8 @@ use crate::metrics::{probabilities, scene_errors};
 use crate::scene::RefineOutput;
 use crate::schedule::ScoreReduce;
 
+use super::table::{TableStyle, layout};
+
 /// A change counts only beyond this (metres), so that rounding is not read as an effect.
 pub const TOLERANCE: f32 = 0.01;
 
@@ -112,33 +114,90 @@ pub fn transitions(set: &SynthSet, fixed: &[RefineOutput]) -> Vec<Transition> {
     result
 }
 
-/// The transitions as a text table.
-pub fn render_transitions(transitions: &[Transition]) -> String {
-    let percent = |n: usize, of: usize| 100.0 * n as f64 / of.max(1) as f64;
-    let mut out = String::from(
-        "iteration  scenes improved  scenes worsened  trajectories improved  trajectories worsened  \
-         worsened | score fell  worsened | score held\n",
-    );
-    for t in transitions {
-        out.push_str(&format!(
-            "{:>9}  {:>8} ({:>4.1}%)  {:>8} ({:>4.1}%)  {:>12} ({:>4.1}%)  {:>12} ({:>4.1}%)  \
-             {:>6}/{:<6} ({:>4.1}%)  {:>6}/{:<6} ({:>4.1}%)\n",
-            format!("{} vs {}", t.iteration, t.iteration - 1),
-            t.scenes_improved,
-            percent(t.scenes_improved, t.scenes),
-            t.scenes_worsened,
-            percent(t.scenes_worsened, t.scenes),
-            t.trajectories_improved,
-            percent(t.trajectories_improved, t.trajectories),
-            t.trajectories_worsened,
-            percent(t.trajectories_worsened, t.trajectories),
-            t.score_fell_worsened,
-            t.score_fell,
-            percent(t.score_fell_worsened, t.score_fell),
-            t.score_held_worsened,
-            t.score_held,
-            percent(t.score_held_worsened, t.score_held),
-        ));
+/// The transitions as a table.
+pub fn render_transitions(transitions: &[Transition], style: TableStyle) -> String {
+    let share = |n: usize, of: usize| format!("{n} ({:.1}%)", 100.0 * n as f64 / of.max(1) as f64);
+    let header = [
+        "iteration",
+        "scenes improved",
+        "scenes worsened",
+        "trajectories improved",
+        "trajectories worsened",
+        "worsened | score fell",
+        "worsened | score held",
+    ];
+    let cells: Vec<Vec<String>> = transitions
+        .iter()
+        .map(|t| {
+            vec![
+                format!("{} vs {}", t.iteration, t.iteration - 1),
+                share(t.scenes_improved, t.scenes),
+                share(t.scenes_worsened, t.scenes),
+                share(t.trajectories_improved, t.trajectories),
+                share(t.trajectories_worsened, t.trajectories),
+                format!(
+                    "{} of {}",
+                    share(t.score_fell_worsened, t.score_fell),
+                    t.score_fell
+                ),
+                format!(
+                    "{} of {}",
+                    share(t.score_held_worsened, t.score_held),
+                    t.score_held
+                ),
+            ]
+        })
+        .collect();
+    layout(&header, &cells, style)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::synth::SynthConfig;
+    use crate::data::synthetic_set;
+
+    #[test]
+    fn counts_improved_and_worsened_scenes_and_trajectories() {
+        let set = synthetic_set(SynthConfig::ARGO1, 2, 0);
+        let b = &set.batch;
+        let (k, t) = (b.modes, b.steps);
+        let per = k * t * 2;
+        let gt = b.gt.as_ref().unwrap();
+        let mut out = RefineOutput::new(2, k, t, 2, 1);
+        // Scene 0: every mode onto the ground truth (better); scene 1: every mode 100 m off.
+        for m in 0..k {
+            out.traj[m * t * 2..(m + 1) * t * 2].copy_from_slice(&gt[..t * 2]);
+            for (j, v) in out.traj[per + m * t * 2..per + (m + 1) * t * 2]
+                .iter_mut()
+                .enumerate()
+            {
+                *v = gt[t * 2 + j] + 100.0;
+            }
+        }
+        // Scores: scene 0 rises, scene 1 falls.
+        out.scores[..k].fill(0.5);
+        out.scores[k..2 * k].fill(0.6);
+        out.scores[2 * k..3 * k].fill(0.5);
+        out.scores[3 * k..].fill(0.4);
+        let all = transitions(&set, &[out]);
+        assert_eq!(all.len(), 1);
+        let c = all[0];
+        assert_eq!((c.iteration, c.scenes), (1, 2));
+        assert_eq!((c.scenes_improved, c.scenes_worsened), (1, 1));
+        assert_eq!(c.trajectories, 2 * k);
+        assert_eq!(c.trajectories_worsened, k);
+        // A backbone mode already within 1 cm of the truth would not count as improved.
+        assert!(c.trajectories_improved <= k && c.trajectories_improved >= k - 1);
+        assert_eq!((c.score_fell, c.score_fell_worsened), (1, 1));
+        assert_eq!((c.score_held, c.score_held_worsened), (1, 0));
+        let text = render_transitions(&all, TableStyle::Text);
+        assert!(
+            text.lines()
+                .nth(2)
+                .unwrap()
+                .trim_start()
+                .starts_with("1 vs 0")
+        );
     }
-    out
 }

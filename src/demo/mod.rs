@@ -25,7 +25,7 @@ use crate::schedule::{Policy, ScoreReduce};
 use crate::tensor_file::{FileError, TensorFile};
 
 pub use iterations::{Transition, render_transitions, transitions};
-pub use table::render_table;
+pub use table::{TableStyle, render_table};
 
 /// Scenes refined per engine call; the progress bar moves once per chunk.
 const CHUNK: usize = 128;

@@ -6,4 +6,4 @@ mod policy;
 
 pub use backend::Backend;
 pub use driver::refine;
-pub use policy::{Policy, ScoreReduce};
+pub use policy::{DEFAULT_REDUCE, DEFAULT_THRESHOLD, Policy, ScoreReduce};

@@ -47,6 +47,16 @@ impl fmt::Display for ScoreReduce {
     }
 }
 
+/// The engine's default adaptive threshold: the paper's 0.5. With the shipped trained weights the
+/// initial scores sit near 0, so thresholds from 0.05 to 0.7 skip (almost) no scene and only the
+/// stop rule saves iterations (README, "Trained weights and results").
+pub const DEFAULT_THRESHOLD: f32 = 0.5;
+
+/// The engine's default score reduction: the minimum over modes, which stops a scene as soon as
+/// any mode's score falls. With the shipped trained weights it saved the most iterations of the
+/// three for a minFDE within 1% of fixed refinement (README, "Trained weights and results").
+pub const DEFAULT_REDUCE: ScoreReduce = ScoreReduce::Min;
+
 /// The refinement schedule of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Policy {
@@ -77,6 +87,16 @@ impl Policy {
             max_iterations,
             fixed: false,
             reduce: ScoreReduce::Mean,
+        }
+    }
+
+    /// Algorithm 1 with the engine's default threshold and reduction.
+    pub fn default_adaptive(max_iterations: usize) -> Self {
+        Self {
+            threshold: DEFAULT_THRESHOLD,
+            max_iterations,
+            fixed: false,
+            reduce: DEFAULT_REDUCE,
         }
     }
 
