@@ -82,8 +82,10 @@ fn demo_prints_the_table_and_writes_every_picture() {
     ]);
     assert!(ok, "demo failed:\n{out}\n{err}");
     assert!(
-        out.contains("UNTRAINED"),
-        "says that the weights are untrained:\n{out}"
+        out.contains("weights/argo1-synth.safetensors")
+            && out.contains("TRAINED on synthetic argo1 scenes")
+            && !out.contains("UNTRAINED"),
+        "uses the shipped trained weights and says so:\n{out}"
     );
     for row in [
         "run",
@@ -117,5 +119,34 @@ fn demo_prints_the_table_and_writes_every_picture() {
             p.display()
         );
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn demo_says_when_the_weights_are_untrained() {
+    let dir = scratch("demo-untrained");
+    let (ok, out, err) = smartrefine(&[
+        "demo",
+        "--scenes",
+        "4",
+        "--pictures",
+        "0",
+        "--device",
+        "cpu",
+        "--weights",
+        "weights/argo1-untrained.safetensors",
+        "--markdown",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(ok, "demo failed:\n{out}\n{err}");
+    assert!(
+        out.contains("UNTRAINED") && !out.contains("TRAINED on"),
+        "says that the weights are untrained:\n{out}"
+    );
+    assert!(
+        out.lines().any(|l| l.starts_with("| fixed 5 ")),
+        "--markdown prints Markdown rows:\n{out}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

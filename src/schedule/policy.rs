@@ -47,14 +47,13 @@ impl fmt::Display for ScoreReduce {
     }
 }
 
-/// The engine's default adaptive threshold: the paper's 0.5. With the shipped trained weights the
-/// initial scores sit near 0, so thresholds from 0.05 to 0.7 skip (almost) no scene and only the
-/// stop rule saves iterations (README, "Trained weights and results").
+/// The engine's default adaptive threshold: the paper's 0.5. The numbers it was kept on are in the
+/// README ("Trained weights and results").
 pub const DEFAULT_THRESHOLD: f32 = 0.5;
 
-/// The engine's default score reduction: the minimum over modes, which stops a scene as soon as
-/// any mode's score falls. With the shipped trained weights it saved the most iterations of the
-/// three for a minFDE within 1% of fixed refinement (README, "Trained weights and results").
+/// The engine's default score reduction: the minimum over modes, so that a scene stops as soon as
+/// its lowest mode score falls. Chosen from the README's results table ("Trained weights and
+/// results"), which says why.
 pub const DEFAULT_REDUCE: ScoreReduce = ScoreReduce::Min;
 
 /// The refinement schedule of a run.
