@@ -112,7 +112,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         });
         println!("{report}");
     } else {
-        println!("device        {device}: {adapter}");
+        println!("device        {adapter} (--device {device})");
         println!(
             "scenes        {} in batches of {size}, {} timed passes",
             file.scenes(),
