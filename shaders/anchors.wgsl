@@ -2,6 +2,13 @@
 // f32 as the reference forms them: path length from the origin, radius clamp(factor * L, r_lo,
 // r_hi), anchor = scene-frame point at step (s+1) T/N - 1, heading from the step reaching it
 // (kept as cos/sin). One invocation per (active scene, mode). Dispatcher: src/gpu/anchors.rs.
+//
+// The heading of a near-stationary step is the direction of a millimetre difference of two
+// points hundreds of metres from the scene origin: its value rests on the last bit of each
+// scene-frame coordinate. So every product and sum of the frame transform and of the path
+// length is rounded to f32 on its own, in the order the reference writes it (`rounded`): a
+// shader compiler may otherwise fuse `a * b + c` into one FMA or reassociate the sum, which
+// moves that bit and turns the heading by up to a degree.
 
 override ELEMENTS: u32 = 64u;  // invocations per workgroup, set from Rust
 
@@ -14,6 +21,7 @@ struct AnchorsParams {
     radius_factor: f32,      // decay * 0.5^i (dimensionless)
     r_lo: f32,               // metres
     r_hi: f32,               // metres
+    fence: u32,              // 0 at run time, unknown to the compiler: see `rounded`
 }
 
 struct Scene {
@@ -37,10 +45,26 @@ struct Anchor {
 @group(0) @binding(3) var<storage, read> scenes: array<Scene>;     // [S]
 @group(0) @binding(4) var<storage, read_write> anchors: array<Anchor>;  // [A, N, K]
 
+// `v` unchanged, behind an integer operation the compiler cannot fold (`params.fence` is 0):
+// the f32 operation producing `v` is rounded on its own, never fused into an FMA or
+// reassociated with the operation consuming it.
+fn rounded(v: f32) -> f32 {
+    return bitcast<f32>(bitcast<u32>(v) ^ params.fence);
+}
+
+// R(phi) p + o, each operation rounded to f32 as the reference evaluates
+// `p.x c - p.y s + o.x`, `p.x s + p.y c + o.y`.
 fn to_scene(p: vec2<f32>, s: Scene) -> vec2<f32> {
     let c = s.rotation.x;
     let sn = s.rotation.y;
-    return vec2<f32>(p.x * c - p.y * sn + s.origin.x, p.x * sn + p.y * c + s.origin.y);
+    let x = rounded(rounded(p.x * c) - rounded(p.y * sn)) + s.origin.x;
+    let y = rounded(rounded(p.x * sn) + rounded(p.y * c)) + s.origin.y;
+    return vec2<f32>(x, y);
+}
+
+// |d| with the squares rounded on their own, as the reference's `(dx * dx + dy * dy).sqrt()`.
+fn norm(d: vec2<f32>) -> f32 {
+    return sqrt(rounded(d.x * d.x) + rounded(d.y * d.y));
 }
 
 @compute @workgroup_size(ELEMENTS)
@@ -60,7 +84,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var t = 0u; t < params.steps; t = t + 1u) {
         let p = vec2<f32>(traj[base + 2u * t], traj[base + 2u * t + 1u]);
         let d = p - previous;
-        length += sqrt(d.x * d.x + d.y * d.y);
+        length += norm(d);
         previous = p;
     }
     var radius = length * params.radius_factor;
@@ -75,7 +99,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let here = to_scene(vec2<f32>(traj[base + 2u * e], traj[base + 2u * e + 1u]), scene);
         let before = to_scene(vec2<f32>(traj[base + 2u * e - 2u], traj[base + 2u * e - 1u]), scene);
         let d = here - before;
-        let len = sqrt(d.x * d.x + d.y * d.y);
+        let len = norm(d);
         var heading = vec2<f32>(1.0, 0.0);
         if (len > 0.0) {
             heading = d / len;

@@ -33,7 +33,7 @@ struct AttendParams {
     origin_mlp: MlpAt,    // lane_embed.module_list.2
     lane_bias0: u32,      // offset of module_list.0's second-layer bias
     lane_bias1: u32,      // offset of module_list.1's second-layer bias
-    pad0: u32,
+    fence: u32,           // 0 at run time, unknown to the compiler: see `rounded`
     pad1: u32,
     norm1: NormAt,
     lin_q: LinearAt,
@@ -102,6 +102,18 @@ var<workgroup> run_sum: array<f32, MAX_HEADS>;
 var<workgroup> run_fix: array<f32, MAX_HEADS>;
 var<workgroup> lane_range: vec2<u32>;
 var<workgroup> found_now: u32;
+
+// `v` unchanged, behind an integer operation the compiler cannot fold (`params.fence` is 0):
+// the f32 operation producing `v` is rounded on its own, never fused into an FMA.
+fn rounded(v: f32) -> f32 {
+    return bitcast<f32>(bitcast<u32>(v) ^ params.fence);
+}
+
+// |d| as the reference's `(dx * dx + dy * dy).sqrt()`, squares rounded on their own, so that a
+// point at the radius is decided as the reference decides it.
+fn distance(d: vec2<f32>) -> f32 {
+    return sqrt(rounded(d.x * d.x) + rounded(d.y * d.y));
+}
 
 fn rotate_into(v: vec2<f32>, heading: vec2<f32>) -> vec2<f32> {
     return vec2<f32>(heading.x * v.x + heading.y * v.y, -heading.y * v.x + heading.x * v.y);
@@ -245,7 +257,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             var hit = 0u;
             if (index < range.y) {
                 let d = lanes[index].position - a.position;
-                if (sqrt(d.x * d.x + d.y * d.y) < a.radius) {
+                if (distance(d) < a.radius) {
                     hit = 1u;
                 }
             }

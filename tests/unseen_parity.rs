@@ -2,8 +2,10 @@
 //! scenes and the segment counts N = 1, 3, 5, 6 (tests/fixtures/unseen/README.md).
 
 mod common;
+mod gpu_common;
 
 use common::*;
+use gpu_common::gpu_backend;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::fused::FusedCpuBackend;
 use smartrefine::model::Weights;
@@ -57,5 +59,28 @@ fn reference_and_fused_paths_reproduce_unseen_official_outputs() {
             &run(&mut CpuBackend::new(weights.clone()), n),
         );
         check("fused", n, &run(&mut FusedCpuBackend::new(weights), n));
+    }
+}
+
+#[test]
+fn gpu_path_reproduces_unseen_official_outputs() {
+    for n in SEGMENTS {
+        let weights = std::sync::Arc::new(
+            Weights::load(&fixture(&format!("unseen/n{n}.weights.safetensors"))).unwrap(),
+        );
+        let Some(mut gpu) = gpu_backend(&weights) else {
+            return;
+        };
+        let got = run(&mut gpu, n);
+        check("gpu", n, &got);
+        // Retrieval decided exactly as on the CPU.
+        let want = run(&mut FusedCpuBackend::new(weights), n);
+        let (s, i, k) = (want.scenes(), want.max_iterations, want.modes);
+        assert_exact(
+            &format!("gpu N={n} edges"),
+            &got.edges,
+            &want.edges,
+            &[s, i, n, k],
+        );
     }
 }

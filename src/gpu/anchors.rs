@@ -28,6 +28,8 @@ pub struct AnchorsParams {
     pub r_lo: f32,
     /// Metres.
     pub r_hi: f32,
+    /// Always 0: the shader's rounding fence (`rounded` in anchors.wgsl).
+    pub fence: u32,
 }
 
 /// Bindings: params, active, traj, scenes, anchors.
@@ -58,6 +60,7 @@ pub fn params(
         radius_factor: config.radius_factor(iteration),
         r_lo: config.r_lo,
         r_hi: config.r_hi,
+        fence: 0,
     }
 }
 

@@ -41,7 +41,9 @@ pub struct AttendParams {
     pub origin_mlp: MlpAt,
     /// Offsets of the second-layer biases of `module_list.0` and `.1`, words.
     pub lane_bias: [u32; 2],
-    pub _pad: [u32; 2],
+    /// Always 0: the shader's rounding fence (`rounded` in attend.wgsl).
+    pub fence: u32,
+    pub _pad: u32,
     pub norm1: NormAt,
     pub lin_q: LinearAt,
     /// Row-major.
@@ -92,7 +94,8 @@ pub fn params(
         key_scale: 1.0 / (head_dim as f32).sqrt(),
         origin_mlp: block.origin_mlp,
         lane_bias: block.lane_bias,
-        _pad: [0; 2],
+        fence: 0,
+        _pad: 0,
         norm1: block.norm1,
         lin_q: block.lin_q,
         lin_k: block.lin_k,
