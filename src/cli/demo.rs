@@ -1,5 +1,6 @@
 //! `smartrefine demo`: the whole system on synthetic scenes in one command: backbone proposals,
-//! fixed and adaptive refinement, accuracy, compute, speed, and pictures.
+//! fixed and adaptive refinement, accuracy, compute, speed, and pictures; with `--av2`, the same
+//! on real Argoverse 2 scenes drawn over their maps.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -7,7 +8,9 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use smartrefine::Result;
 use smartrefine::data::synth::SynthConfig;
-use smartrefine::demo::{DemoOptions, Provenance, render_table, run as run_demo};
+use smartrefine::demo::{
+    Av2DemoOptions, DemoOptions, Provenance, provenance, render_table, run as run_demo, run_av2,
+};
 use smartrefine::engine::Device;
 
 #[derive(Args)]
@@ -40,6 +43,11 @@ pub struct DemoArgs {
     /// Scene pictures to draw.
     #[arg(long, default_value_t = 4)]
     pictures: usize,
+    /// Run on real Argoverse 2 scenes instead: a scenario folder (scenario_<id>.parquet and
+    /// log_map_archive_<id>.json) or a folder of them. Implies the av2 horizon; draws every
+    /// scene; the first --threshold (default 0.5) is the adaptive run's.
+    #[arg(long)]
+    av2: Option<PathBuf>,
 }
 
 /// `weights/<name>` under the working directory, else under the source checkout.
@@ -60,6 +68,9 @@ fn default_weights(config: SynthConfig) -> PathBuf {
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
+    if let Some(dir) = args.av2.clone() {
+        return run_av2_demo(&args, dir);
+    }
     let weights = args
         .weights
         .clone()
@@ -83,22 +94,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         args.seed,
         weights.display()
     );
-    match provenance {
-        Provenance::Untrained => println!(
-            "\nNOTE: these weights are UNTRAINED (initialised as the official code initialises \
-             the model, never trained).\nRefinement with them does not improve accuracy, and \
-             their quality scores carry no information:\nthe table shows the machinery \
-             (schedules, iteration counts, compute, speed), not the method's benefit.\n\
-             Trained weights go in weights/{}-synth.safetensors; the demo uses them when present.\n",
-            args.config
-        ),
-        Provenance::Unknown => println!(
-            "\nNOTE: {} does not say whether it was trained (no `trained` metadata); read the \
-             numbers accordingly.\n",
-            weights.display()
-        ),
-        Provenance::Trained => {}
-    }
+    provenance_note(provenance, &weights, args.config);
     let report = run_demo(&options)?;
     println!("device: {}", report.device);
     println!(
@@ -117,6 +113,15 @@ pub fn run(args: DemoArgs) -> Result<()> {
         );
     }
     print!("{}", render_table(&report.rows));
+    print_legend();
+    println!("\npictures:");
+    for p in &report.pictures {
+        println!("  {}", p.display());
+    }
+    Ok(())
+}
+
+fn print_legend() {
     println!(
         "\nminADE/minFDE in metres over the best of {} modes; MR: minFDE > 2 m; brier-minFDE adds \
          (1 - p_best)^2.\nMFLOPs per scene: refinement only, counted from the real neighbour and \
@@ -124,9 +129,103 @@ pub fn run(args: DemoArgs) -> Result<()> {
          the backbone's own speed).",
         smartrefine::data::backbone::MODES
     );
+}
+
+/// What the weights' provenance means for the numbers that follow.
+fn provenance_note(provenance: Provenance, weights: &Path, config: SynthConfig) {
+    match provenance {
+        Provenance::Untrained => println!(
+            "\nNOTE: these weights are UNTRAINED (initialised as the official code initialises \
+             the model, never trained).\nRefinement with them does not improve accuracy, and \
+             their quality scores carry no information:\nthe table shows the machinery \
+             (schedules, iteration counts, compute, speed), not the method's benefit.\n\
+             Trained weights go in weights/{config}-synth.safetensors; the demo uses them when \
+             present.\n"
+        ),
+        Provenance::Unknown => println!(
+            "\nNOTE: {} does not say whether it was trained (no `trained` metadata); read the \
+             numbers accordingly.\n",
+            weights.display()
+        ),
+        Provenance::Trained => {}
+    }
+}
+
+/// `demo --av2 DIR`: real scenes, one picture each.
+fn run_av2_demo(args: &DemoArgs, input: PathBuf) -> Result<()> {
+    let config = SynthConfig::AV2;
+    let weights = args
+        .weights
+        .clone()
+        .unwrap_or_else(|| default_weights(config));
+    let options = Av2DemoOptions {
+        input: input.clone(),
+        weights: weights.clone(),
+        device: args.device,
+        threshold: args.threshold.first().copied().unwrap_or(0.5),
+        out_dir: args.out.clone(),
+    };
+    println!(
+        "smartrefine demo: Argoverse 2 scenes from {}, weights {}",
+        input.display(),
+        weights.display()
+    );
+    provenance_note(provenance(&weights)?, &weights, config);
+    let report = run_av2(&options)?;
+    for (_, reason) in &report.skipped {
+        eprintln!("skipped: {reason}");
+    }
+    println!("device: {}\n", report.device);
+    println!(
+        "{:<36}  {:<10}  {:<18}  {:>5}  {:>8}  {:>9}  {:>9}  {:>9}  {:>5}",
+        "scenario",
+        "city",
+        "focal track",
+        "lanes",
+        "points",
+        "FDE prop",
+        "FDE fixed",
+        "FDE adapt",
+        "iters"
+    );
+    for s in &report.scenes {
+        let fde = |i: usize| s.fde.map_or("-".to_string(), |f| format!("{:.2}", f[i]));
+        println!(
+            "{:<36}  {:<10}  {:<18}  {:>5}  {:>8}  {:>9}  {:>9}  {:>9}  {:>5}",
+            s.scenario_id,
+            s.city,
+            format!("{} {}", s.object_type, s.track_id),
+            s.lane_segments,
+            s.lane_points,
+            fde(0),
+            fde(1),
+            fde(2),
+            s.adaptive_iterations
+        );
+    }
+    println!(
+        "\nlanes: lane segments within 150 m of the focal agent; points: their centerline points;\n\
+         FDE: best-mode final displacement (m) of the backbone's proposals, after {} fixed \
+         iterations and adaptively (threshold {}); \"-\": no future in the file, nothing to \
+         score;\niters: iterations the adaptive run spent.",
+        report.iterations, report.threshold
+    );
+    if report.rows.is_empty() {
+        println!("\nno scene has a future in its file: there is no ground truth to score against.");
+    } else {
+        println!();
+        print!("{}", render_table(&report.rows));
+        print_legend();
+    }
     println!("\npictures:");
-    for p in &report.pictures {
-        println!("  {}", p.display());
+    for s in &report.scenes {
+        println!("  {}", s.picture.display());
+    }
+    if !report.skipped.is_empty() {
+        println!(
+            "\n{} scenario folder(s) skipped (reasons on standard error)",
+            report.skipped.len()
+        );
     }
     Ok(())
 }

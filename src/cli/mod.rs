@@ -1,5 +1,7 @@
 //! Subcommands of the `smartrefine` binary; each lives in its own file.
 
+mod av2;
+mod av2_submit;
 mod bench;
 mod demo;
 mod eval;
@@ -42,6 +44,10 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Measure throughput and FLOPs of refining a scene file.
     Bench(bench::BenchArgs),
+    /// Read Argoverse 2 scenarios and maps into a scene batch with the built-in backbone's proposals.
+    Av2(av2::Av2Args),
+    /// Write refined Argoverse 2 predictions as a motion-forecasting challenge submission.
+    Av2Submit(av2_submit::Av2SubmitArgs),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -53,6 +59,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Demo(a) => demo::run(a),
         Command::Synth(a) => synth::run(a),
         Command::InitWeights(a) => init_weights::run(a),
+        Command::Av2(a) => av2::run(a),
+        Command::Av2Submit(a) => av2_submit::run(a),
     }
 }
 

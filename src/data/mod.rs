@@ -1,7 +1,8 @@
-//! Data sources: synthetic driving scenes (`synth`) and the built-in backbone that turns an
-//! agent's history into the proposals and features refinement consumes (`backbone`), and the
-//! assembly of both into a scene batch.
+//! Data sources: synthetic driving scenes (`synth`), real Argoverse 2 scenarios and maps
+//! (`av2`), the built-in backbone that turns an agent's history into the proposals and features
+//! refinement consumes (`backbone`), and the assembly of synthetic scenes into a scene batch.
 
+pub mod av2;
 pub mod backbone;
 pub mod synth;
 

@@ -2,8 +2,10 @@
 //! schedule worth comparing (backbone alone, 1..I fixed iterations, adaptive refinement at
 //! several thresholds), scored, costed and drawn.
 //!
-//! `table` formats the results, `plots` draws the pictures; this file runs the experiment.
+//! `table` formats the results, `plots` draws the pictures, `av2` runs real Argoverse 2 scenes;
+//! this file runs the synthetic experiment.
 
+mod av2;
 mod plots;
 mod table;
 
@@ -19,10 +21,11 @@ use crate::error::{Error, Result};
 use crate::flops::Work;
 use crate::metrics::{Metrics, evaluate, probabilities, scene_errors};
 use crate::model::Weights;
-use crate::scene::RefineOutput;
+use crate::scene::{RefineOutput, SceneBatch};
 use crate::schedule::Policy;
 use crate::tensor_file::{FileError, TensorFile};
 
+pub use av2::{Av2DemoOptions, Av2DemoReport, Av2SceneReport, run_av2};
 pub use table::render_table;
 
 /// Scenes refined per engine call; the progress bar moves once per chunk.
@@ -129,23 +132,23 @@ pub fn bar(show: bool, len: u64, message: &str) -> ProgressBar {
 /// Refines `set` under `policy` in chunks, moving `progress`; returns the output and seconds.
 fn timed_refine(
     engine: &mut Engine,
-    set: &SynthSet,
+    batch: &SceneBatch,
     policy: &Policy,
     progress: &ProgressBar,
 ) -> Result<(RefineOutput, f64)> {
-    let s = set.batch.scenes();
+    let s = batch.scenes();
     let config = engine.config().clone();
     let mut out = RefineOutput::new(
         0,
-        set.batch.modes,
-        set.batch.steps,
+        batch.modes,
+        batch.steps,
         config.segments,
         policy.max_iterations,
     );
     let all: Vec<usize> = (0..s).collect();
     let mut seconds = 0.0;
     for part in all.chunks(CHUNK) {
-        let chunk = set.batch.select(part);
+        let chunk = batch.select(part);
         let started = Instant::now();
         let result = engine.refine(&chunk, policy)?;
         seconds += started.elapsed().as_secs_f64();
@@ -157,12 +160,12 @@ fn timed_refine(
 
 fn row(
     label: String,
-    set: &SynthSet,
+    batch: &SceneBatch,
     out: &RefineOutput,
     engine: &Engine,
     seconds: f64,
 ) -> Result<Row> {
-    let metrics = evaluate(&set.batch, &out.traj, Some(&out.pi))?;
+    let metrics = evaluate(batch, &out.traj, Some(&out.pi))?;
     let s = out.scenes().max(1) as f64;
     Ok(Row {
         label,
@@ -174,9 +177,8 @@ fn row(
 }
 
 /// Best-mode final displacement of every scene for trajectories `traj` (logits `pi`, or the
-/// batch's probabilities).
-fn scene_fdes(set: &SynthSet, traj: &[f32], pi: Option<&[f32]>) -> Vec<f32> {
-    let b = &set.batch;
+/// batch's probabilities); NaN for a scene without ground truth.
+fn scene_fdes(b: &SceneBatch, traj: &[f32], pi: Option<&[f32]>) -> Vec<f32> {
     let prob = probabilities(b, pi);
     let per = b.modes * b.steps * 2;
     (0..b.scenes())
@@ -254,18 +256,24 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
             "fixed, {n} iteration{}",
             if n > 1 { "s" } else { "" }
         ));
-        let (out, seconds) = timed_refine(&mut engine, &set, &Policy::fixed(n), &progress)?;
-        rows.push(row(format!("fixed {n}"), &set, &out, &engine, seconds)?);
+        let (out, seconds) = timed_refine(&mut engine, &set.batch, &Policy::fixed(n), &progress)?;
+        rows.push(row(
+            format!("fixed {n}"),
+            &set.batch,
+            &out,
+            &engine,
+            seconds,
+        )?);
         fixed.push(out);
     }
     let mut adaptive = Vec::with_capacity(thresholds.len());
     for &threshold in &thresholds {
         progress.set_message(format!("adaptive, threshold {threshold}"));
         let policy = Policy::adaptive(threshold, iterations);
-        let (out, seconds) = timed_refine(&mut engine, &set, &policy, &progress)?;
+        let (out, seconds) = timed_refine(&mut engine, &set.batch, &policy, &progress)?;
         rows.push(row(
             format!("adaptive {threshold}"),
-            &set,
+            &set.batch,
             &out,
             &engine,
             seconds,
@@ -275,8 +283,12 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
     progress.finish_and_clear();
 
     // Per-iteration best-mode errors: the backbone, then fixed 1..I.
-    let mut fdes = vec![scene_fdes(&set, &set.batch.traj, None)];
-    fdes.extend(fixed.iter().map(|o| scene_fdes(&set, &o.traj, Some(&o.pi))));
+    let mut fdes = vec![scene_fdes(&set.batch, &set.batch.traj, None)];
+    fdes.extend(
+        fixed
+            .iter()
+            .map(|o| scene_fdes(&set.batch, &o.traj, Some(&o.pi))),
+    );
 
     std::fs::create_dir_all(&options.out_dir).map_err(|e| FileError::Write {
         path: options.out_dir.display().to_string(),

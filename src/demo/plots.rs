@@ -1,5 +1,6 @@
-//! The demo's pictures (SVG, with plotters): scenes with their lanes, history, ground truth and
-//! proposals before and after refinement; minFDE against mean iterations for fixed and adaptive
+//! The demo's pictures (SVG, with plotters): scenes with their lanes (and, for real scenes, the
+//! map's drivable areas, crossings and lane boundaries and the other agents), history, ground
+//! truth and proposals before and after refinement; minFDE against mean iterations for fixed and adaptive
 //! refinement (the paper's Fig. 4); the quality-score distribution per iteration and how many
 //! scenes each iteration improves or worsens (the paper's Fig. 5).
 
@@ -12,9 +13,13 @@ use super::Row;
 use crate::data::SynthSet;
 use crate::data::synth::{MapKind, Turn};
 use crate::error::Result;
-use crate::scene::RefineOutput;
+use crate::scene::{RefineOutput, SceneBatch};
 use crate::tensor_file::FileError;
 
+const AREA: RGBColor = RGBColor(242, 242, 238);
+const CROSSING: RGBColor = RGBColor(225, 215, 245);
+const BOUNDARY: RGBColor = RGBColor(215, 215, 215);
+const AGENT: RGBColor = RGBColor(150, 120, 60);
 const LANE: RGBColor = RGBColor(190, 190, 190);
 const JUNCTION_LANE: RGBColor = RGBColor(235, 180, 120);
 const HISTORY: RGBColor = RGBColor(20, 20, 20);
@@ -66,9 +71,8 @@ fn pairs(flat: &[f32]) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Lane polylines of scene `s` in its agent frame, each with its intersection flag.
-fn lane_lines(set: &SynthSet, s: usize) -> Vec<(bool, Vec<(f64, f64)>)> {
-    let b = &set.batch;
+/// Lane polylines of scene `s` of `b` in its agent frame, each with its intersection flag.
+fn lane_lines(b: &SceneBatch, s: usize) -> Vec<(bool, Vec<(f64, f64)>)> {
     let [ox, oy] = b.agent_origin[s].map(f64::from);
     let heading = f64::from(b.agent_heading[s]);
     let (sin, cos) = (libm::sin(heading), libm::cos(heading));
@@ -97,8 +101,71 @@ fn lane_lines(set: &SynthSet, s: usize) -> Vec<(bool, Vec<(f64, f64)>)> {
     lines
 }
 
-/// Scene `s`: lanes, history, ground truth, the backbone's proposals and `refined`'s output
-/// (with `note` on the schedule added to the caption).
+/// Everything one scene picture shows, in the scene's agent frame (metres), bottom layer first.
+#[derive(Debug, Clone, Default)]
+pub struct ScenePicture {
+    pub caption: String,
+    /// Drivable-area outlines (filled).
+    pub areas: Vec<Vec<(f64, f64)>>,
+    /// Pedestrian-crossing polygons (filled).
+    pub crossings: Vec<Vec<(f64, f64)>>,
+    /// Lane boundaries (thin lines).
+    pub boundaries: Vec<Vec<(f64, f64)>>,
+    /// Lane centerlines, each with its intersection flag.
+    pub lanes: Vec<(bool, Vec<(f64, f64)>)>,
+    /// Other agents' observed past, the last point now.
+    pub agents: Vec<Vec<(f64, f64)>>,
+    pub history: Vec<(f64, f64)>,
+    /// The observed future (empty without ground truth).
+    pub truth: Vec<(f64, f64)>,
+    pub proposals: Vec<Vec<(f64, f64)>>,
+    pub refined: Vec<Vec<(f64, f64)>>,
+    /// The smallest side of the view (metres).
+    pub min_span: f64,
+}
+
+impl ScenePicture {
+    /// Lanes, history, ground truth (its valid steps), proposals and `refined`'s trajectories of
+    /// scene `s` of batch `b`.
+    pub fn from_batch(b: &SceneBatch, s: usize, refined: &RefineOutput) -> Self {
+        let (k, t) = (b.modes, b.steps);
+        let h = b.history_steps().unwrap_or(0);
+        let history = b
+            .history
+            .as_deref()
+            .map(|v| pairs(&v[s * h * 2..(s + 1) * h * 2]))
+            .unwrap_or_default();
+        let truth =
+            b.gt.as_deref()
+                .map(|g| {
+                    pairs(&g[s * t * 2..(s + 1) * t * 2])
+                        .into_iter()
+                        .enumerate()
+                        .filter(|&(i, _)| b.gt_valid.as_ref().is_none_or(|v| v[s * t + i] == 1))
+                        .map(|(_, p)| p)
+                        .collect()
+                })
+                .unwrap_or_default();
+        let proposals = pairs(b.traj_of(s)).chunks(t).map(<[_]>::to_vec).collect();
+        let per = k * t * 2;
+        let refined = pairs(&refined.traj[s * per..(s + 1) * per])
+            .chunks(t)
+            .map(<[_]>::to_vec)
+            .collect();
+        Self {
+            lanes: lane_lines(b, s),
+            history,
+            truth,
+            proposals,
+            refined,
+            min_span: 20.0,
+            ..Self::default()
+        }
+    }
+}
+
+/// Scene `s` of a synthetic set: lanes, history, ground truth, the backbone's proposals and
+/// `refined`'s output (with `note` on the schedule added to the caption).
 pub fn scene(
     path: &Path,
     set: &SynthSet,
@@ -106,51 +173,6 @@ pub fn scene(
     refined: &RefineOutput,
     note: Option<&str>,
 ) -> Result<()> {
-    let b = &set.batch;
-    let (k, t) = (b.modes, b.steps);
-    let h = b.history_steps().unwrap_or(0);
-    let history = b
-        .history
-        .as_deref()
-        .map(|v| pairs(&v[s * h * 2..(s + 1) * h * 2]))
-        .unwrap_or_default();
-    let truth =
-        b.gt.as_deref()
-            .map(|g| pairs(&g[s * t * 2..(s + 1) * t * 2]))
-            .unwrap_or_default();
-    let proposals: Vec<Vec<(f64, f64)>> =
-        pairs(b.traj_of(s)).chunks(t).map(<[_]>::to_vec).collect();
-    let per = k * t * 2;
-    let after: Vec<Vec<(f64, f64)>> = pairs(&refined.traj[s * per..(s + 1) * per])
-        .chunks(t)
-        .map(<[_]>::to_vec)
-        .collect();
-
-    // A square view around everything the agent did and was predicted to do.
-    let all = history
-        .iter()
-        .chain(&truth)
-        .chain(proposals.iter().flatten())
-        .chain(after.iter().flatten());
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y) in all {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
-    }
-    let span = (x1 - x0).max(y1 - y0).max(20.0) + 16.0;
-    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-    let (x0, x1, y0, y1) = (
-        cx - span / 2.0,
-        cx + span / 2.0,
-        cy - span / 2.0,
-        cy + span / 2.0,
-    );
-
-    let fail = failed(path);
-    let root = SVGBackend::new(path, (760, 820)).into_drawing_area();
-    root.fill(&WHITE).map_err(&fail)?;
     let info = &set.scenes[s];
     let what = match (
         info.behaviour.turn,
@@ -163,15 +185,55 @@ pub fn scene(
         (_, _, true) => "stops at a control",
         _ => "drives on",
     };
-    let caption = format!(
-        "scene {s}: {}, agent {what}; refined: {} iteration{}{}",
+    let mut picture = ScenePicture::from_batch(&set.batch, s, refined);
+    picture.caption = format!(
+        "scene {s}: {}, agent {what}; refined: {}",
         info.kind.name(),
-        refined.iterations[s],
-        if refined.iterations[s] == 1 { "" } else { "s" },
-        note.map(|n| format!(" ({n})")).unwrap_or_default()
+        iterations_note(refined.iterations[s], note)
     );
+    draw_scene(path, &picture)
+}
+
+/// "N iteration(s)" and the schedule note, for captions.
+pub fn iterations_note(iterations: i32, note: Option<&str>) -> String {
+    format!(
+        "{iterations} iteration{}{}",
+        if iterations == 1 { "" } else { "s" },
+        note.map(|n| format!(" ({n})")).unwrap_or_default()
+    )
+}
+
+/// Draws `picture` as an SVG at `path`, in a square view around everything the agent did and
+/// was predicted to do.
+pub fn draw_scene(path: &Path, picture: &ScenePicture) -> Result<()> {
+    let p = picture;
+    let all = p
+        .history
+        .iter()
+        .chain(&p.truth)
+        .chain(p.proposals.iter().flatten())
+        .chain(p.refined.iter().flatten());
+    let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for &(x, y) in all {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    let span = (x1 - x0).max(y1 - y0).max(p.min_span) + 16.0;
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let (x0, x1, y0, y1) = (
+        cx - span / 2.0,
+        cx + span / 2.0,
+        cy - span / 2.0,
+        cy + span / 2.0,
+    );
+
+    let fail = failed(path);
+    let root = SVGBackend::new(path, (760, 820)).into_drawing_area();
+    root.fill(&WHITE).map_err(&fail)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(caption, ("sans-serif", 17))
+        .caption(&p.caption, ("sans-serif", 17))
         .margin(12)
         .x_label_area_size(34)
         .y_label_area_size(44)
@@ -186,19 +248,60 @@ pub fn scene(
         .map_err(&fail)?;
     let inside =
         |&(x, y): &(f64, f64)| x >= x0 - 5.0 && x <= x1 + 5.0 && y >= y0 - 5.0 && y <= y1 + 5.0;
-    for (junction, line) in lane_lines(set, s) {
+    // Polygons are clipped to a margin around the view so that far vertices do not bend them.
+    let clip = |polygon: &[(f64, f64)]| -> Vec<(f64, f64)> {
+        let m = span;
+        polygon
+            .iter()
+            .map(|&(x, y)| (x.clamp(x0 - m, x1 + m), y.clamp(y0 - m, y1 + m)))
+            .collect()
+    };
+    for area in &p.areas {
+        chart
+            .draw_series(std::iter::once(Polygon::new(clip(area), AREA.filled())))
+            .map_err(&fail)?;
+    }
+    for crossing in p.crossings.iter().filter(|c| c.iter().any(inside)) {
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                clip(crossing),
+                CROSSING.filled(),
+            )))
+            .map_err(&fail)?;
+    }
+    for line in p.boundaries.iter().filter(|l| l.iter().any(inside)) {
+        chart
+            .draw_series(LineSeries::new(line.clone(), BOUNDARY.stroke_width(1)))
+            .map_err(&fail)?;
+    }
+    for (junction, line) in &p.lanes {
         if !line.iter().any(inside) {
             continue;
         }
-        let color = if junction { JUNCTION_LANE } else { LANE };
+        let color = if *junction { JUNCTION_LANE } else { LANE };
         chart
-            .draw_series(LineSeries::new(line, color.stroke_width(2)))
+            .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))
             .map_err(&fail)?;
     }
-    for (m, p) in after.iter().enumerate() {
+    for (i, past) in p.agents.iter().filter(|a| a.iter().any(inside)).enumerate() {
+        let series = chart
+            .draw_series(LineSeries::new(past.clone(), AGENT.stroke_width(2)))
+            .map_err(&fail)?;
+        if i == 0 {
+            series.label("other agents (past, now)").legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], AGENT.stroke_width(2))
+            });
+        }
+        if let Some(&now) = past.last() {
+            chart
+                .draw_series(std::iter::once(Circle::new(now, 3, AGENT.filled())))
+                .map_err(&fail)?;
+        }
+    }
+    for (m, r) in p.refined.iter().enumerate() {
         let series = chart
             .draw_series(LineSeries::new(
-                std::iter::once((0.0, 0.0)).chain(p.iter().copied()),
+                std::iter::once((0.0, 0.0)).chain(r.iter().copied()),
                 REFINED.stroke_width(2),
             ))
             .map_err(&fail)?;
@@ -208,10 +311,10 @@ pub fn scene(
             });
         }
     }
-    for (m, p) in proposals.iter().enumerate() {
+    for (m, q) in p.proposals.iter().enumerate() {
         let series = chart
             .draw_series(LineSeries::new(
-                std::iter::once((0.0, 0.0)).chain(p.iter().copied()),
+                std::iter::once((0.0, 0.0)).chain(q.iter().copied()),
                 PROPOSAL.stroke_width(2),
             ))
             .map_err(&fail)?;
@@ -221,17 +324,19 @@ pub fn scene(
             });
         }
     }
+    if !p.truth.is_empty() {
+        chart
+            .draw_series(LineSeries::new(
+                std::iter::once((0.0, 0.0)).chain(p.truth.iter().copied()),
+                TRUTH.stroke_width(3),
+            ))
+            .map_err(&fail)?
+            .label("ground truth")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], TRUTH.stroke_width(3)));
+    }
     chart
         .draw_series(LineSeries::new(
-            std::iter::once((0.0, 0.0)).chain(truth.iter().copied()),
-            TRUTH.stroke_width(3),
-        ))
-        .map_err(&fail)?
-        .label("ground truth")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], TRUTH.stroke_width(3)));
-    chart
-        .draw_series(LineSeries::new(
-            history.iter().copied(),
+            p.history.iter().copied(),
             HISTORY.stroke_width(3),
         ))
         .map_err(&fail)?

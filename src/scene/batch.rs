@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 use std::ops::Range;
 
+use super::identity::{SceneIdentity, check_ids};
 use crate::model::ModelConfig;
 use crate::tensor_file::TensorProblem;
 
@@ -75,7 +76,11 @@ pub struct SceneBatch {
     /// Optional `[S, H, 2]` the agent's observed past, agent frame, the last step now (for
     /// drawing and for re-running a backbone; refinement does not read it).
     pub history: Option<Vec<f32>>,
-    /// Free-form key/value metadata carried through files (scenario ids, provenance).
+    /// Optional `[S]` which dataset scenario and track each scene is, and its world offset
+    /// (file metadata `scene_ids`).
+    pub ids: Option<Vec<SceneIdentity>>,
+    /// Free-form key/value metadata carried through files (provenance); the same for every
+    /// scene of the batch.
     pub metadata: BTreeMap<String, String>,
 }
 
@@ -203,6 +208,9 @@ impl SceneBatch {
             let h = self.history_steps().unwrap_or(0);
             sized("history", history.len(), s * h * 2, format!("[{s}, H, 2]"))?;
             finite("history", history)?;
+        }
+        if let Some(ids) = &self.ids {
+            check_ids(ids, s)?;
         }
 
         self.validate_offsets()?;
@@ -332,6 +340,10 @@ impl SceneBatch {
         if let (Some(history), Some(h)) = (&self.history, self.history_steps()) {
             out.history = Some(pick(history, h * 2));
         }
+        out.ids = self
+            .ids
+            .as_ref()
+            .map(|ids| selected.iter().map(|&s| ids[s].clone()).collect());
         out.metadata = self.metadata.clone();
         out
     }

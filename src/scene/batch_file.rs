@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use super::batch::{LanePoints, SceneBatch};
+use super::identity::{SCENE_IDS_KEY, ids_from_json, ids_to_json};
 use crate::tensor_file::{FileError, Tensor, TensorFile, TensorProblem, TensorWriter};
 
 /// Reads and validates the scene batch at `path`.
@@ -100,6 +101,16 @@ pub fn batch_from_file(file: &TensorFile) -> Result<SceneBatch, FileError> {
         true => Some(shaped(file.u8("gt_valid")?, &[s, t], "gt_valid").map_err(err)?),
     };
 
+    let ids = match file.metadata().get(SCENE_IDS_KEY) {
+        None => None,
+        Some(text) => Some(
+            ids_from_json(text, s).map_err(|problem| FileError::Metadata {
+                path: label.clone(),
+                key: SCENE_IDS_KEY.into(),
+                problem,
+            })?,
+        ),
+    };
     let batch = SceneBatch {
         modes: k,
         steps: t,
@@ -114,9 +125,11 @@ pub fn batch_from_file(file: &TensorFile) -> Result<SceneBatch, FileError> {
         gt_valid,
         prob,
         history,
+        ids,
         metadata: file
             .metadata()
             .iter()
+            .filter(|(key, _)| key.as_str() != SCENE_IDS_KEY)
             .map(|(a, b)| (a.clone(), b.clone()))
             .collect(),
     };
@@ -163,6 +176,9 @@ pub fn batch_writer(batch: &SceneBatch) -> TensorWriter {
     }
     for (key, value) in &batch.metadata {
         w.metadata(key, value.clone());
+    }
+    if let Some(ids) = &batch.ids {
+        w.metadata(SCENE_IDS_KEY, ids_to_json(ids));
     }
     w
 }

@@ -1,9 +1,12 @@
-//! Scene I/O: the scene batch the engine consumes, its file layout, and the refinement output.
+//! Scene I/O: the scene batch the engine consumes, its file layout, the identity of scenes that
+//! come from a dataset, and the refinement output.
 
 mod batch;
 mod batch_file;
+mod identity;
 mod output;
 
 pub use batch::{LanePoints, SceneBatch};
 pub use batch_file::{batch_from_file, batch_writer, read_batch, write_batch};
+pub use identity::{SCENE_IDS_KEY, SceneIdentity, ids_from_json, ids_to_json};
 pub use output::RefineOutput;

@@ -1,0 +1,92 @@
+//! `smartrefine av2`: Argoverse 2 scenario folders into a scene batch with the built-in
+//! backbone's proposals, the history, the ground truth where the future exists and every
+//! scene's identity (written atomically). A folder that cannot be read is reported and skipped;
+//! the run fails only when no folder could be read (or, with `--strict`, when any was skipped).
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::Args;
+use smartrefine::data::av2::{av2_batch, load_all, scenario_dirs};
+use smartrefine::demo::bar;
+use smartrefine::scene::write_batch;
+use smartrefine::{Error, Result};
+
+#[derive(Args)]
+pub struct Av2Args {
+    /// Scenario folders, each holding scenario_<id>.parquet and log_map_archive_<id>.json.
+    #[arg(long, num_args = 1.., required_unless_present = "root", conflicts_with = "root")]
+    scenario: Vec<PathBuf>,
+    /// A dataset split (e.g. val/): every sub-folder that holds a scenario, in name order.
+    #[arg(long)]
+    root: Option<PathBuf>,
+    /// Output scene batch (safetensors); written only when at least one scenario was read.
+    #[arg(long)]
+    out: PathBuf,
+    /// Fail when any scenario is skipped.
+    #[arg(long)]
+    strict: bool,
+}
+
+pub fn run(args: Av2Args) -> Result<()> {
+    let dirs = match &args.root {
+        Some(root) => scenario_dirs(root)?,
+        None => args.scenario.clone(),
+    };
+    let started = Instant::now();
+    let progress = bar(
+        std::io::stderr().is_terminal() && dirs.len() > 1,
+        dirs.len() as u64,
+        "reading scenarios",
+    );
+    let loaded = load_all(&dirs, &mut |n| progress.set_position(n as u64));
+    progress.finish_and_clear();
+    for (_, reason) in &loaded.skipped {
+        eprintln!("skipped: {reason}");
+    }
+    if loaded.scenes.is_empty() {
+        return Err(Error::Input(format!(
+            "none of the {} scenario folders could be read (reasons above); nothing written",
+            dirs.len()
+        )));
+    }
+    if args.strict && !loaded.skipped.is_empty() {
+        return Err(Error::Input(format!(
+            "{} of {} scenario folders skipped (reasons above) and --strict is set; nothing \
+             written",
+            loaded.skipped.len(),
+            dirs.len()
+        )));
+    }
+    let batch = av2_batch(&loaded.scenes);
+    let seconds = started.elapsed().as_secs_f64();
+    write_batch(&batch, &args.out)?;
+    let s = batch.scenes();
+    let with_future = loaded
+        .scenes
+        .iter()
+        .filter(|sc| sc.future.is_some())
+        .count();
+    let points: Vec<usize> = loaded.scenes.iter().map(|sc| sc.lanes.len()).collect();
+    let segments: usize = loaded.scenes.iter().map(|sc| sc.lane_segments).sum();
+    println!(
+        "{s} scenes ({with_future} with ground truth, {} history only): {:.0} lane points \
+         ({:.0} lane segments) per scene within 150 m, read and proposed in {:.2} s \
+         ({:.0} scenes/s) -> {}",
+        s - with_future,
+        points.iter().sum::<usize>() as f64 / s as f64,
+        segments as f64 / s as f64,
+        seconds,
+        s as f64 / seconds.max(1e-9),
+        args.out.display()
+    );
+    if !loaded.skipped.is_empty() {
+        println!(
+            "{} of {} scenario folders skipped (reasons on standard error)",
+            loaded.skipped.len(),
+            dirs.len()
+        );
+    }
+    Ok(())
+}
