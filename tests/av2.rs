@@ -17,7 +17,7 @@ use parquet::file::writer::SerializedFileWriter;
 use parquet::record::{Field, RowAccessor};
 use parquet::schema::parser::parse_message_type;
 use smartrefine::data::av2::{
-    Av2Error, PRESENT, av2_batch, focal_scene, load, load_all, locate, read_map, read_scenario,
+    Av2Error, PRESENT, av2_batch, load, load_all, locate, read_map, read_scenario,
 };
 use smartrefine::scene::{RefineOutput, read_batch, write_batch};
 
