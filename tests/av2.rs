@@ -10,14 +10,15 @@ use std::process::Command;
 use std::sync::Arc;
 
 use parquet::basic::{Compression, ConvertedType, LogicalType, Type as Physical};
-use parquet::data_type::{ByteArray, ByteArrayType, DoubleType, Int64Type};
+use parquet::data_type::{BoolType, ByteArray, ByteArrayType, DoubleType, Int64Type};
 use parquet::file::properties::WriterProperties;
 use parquet::file::reader::{FileReader, SerializedFileReader};
 use parquet::file::writer::SerializedFileWriter;
 use parquet::record::{Field, RowAccessor};
 use parquet::schema::parser::parse_message_type;
 use smartrefine::data::av2::{
-    Av2Error, PRESENT, av2_batch, load, load_all, locate, read_map, read_scenario,
+    Av2Error, ObjectState, PRESENT, Scenario, Track, av2_batch, load, load_all, locate, read_map,
+    read_scenario,
 };
 use smartrefine::scene::{RefineOutput, read_batch, write_batch};
 
@@ -389,8 +390,7 @@ fn errors_a_user_meets_name_the_problem() {
     let e = load(&dir).unwrap_err();
     assert!(matches!(e, Av2Error::NoLanesNearby { .. }), "{e}");
     assert!(
-        e.to_string()
-            .contains("no lane centerline point within 150 m"),
+        e.to_string().contains("within 150 m of the focal agent"),
         "{e}"
     );
 
@@ -408,6 +408,238 @@ fn errors_a_user_meets_name_the_problem() {
     assert_eq!(loaded.scenes.len(), 1);
     assert_eq!(loaded.skipped.len(), 1);
     assert_eq!(loaded.skipped[0].0, dir);
+}
+
+/// Writes `scenario` as a scenario parquet with every column the reader uses, the optional ones
+/// (`observed`, `focal_track_id`, `city`) included: one row per track and state.
+fn write_scenario_copy(path: &Path, scenario: &Scenario) {
+    let schema = "message schema {
+        OPTIONAL BOOLEAN observed;
+        OPTIONAL BYTE_ARRAY track_id (UTF8);
+        OPTIONAL BYTE_ARRAY object_type (UTF8);
+        OPTIONAL INT64 object_category;
+        OPTIONAL INT64 timestep;
+        OPTIONAL DOUBLE position_x;
+        OPTIONAL DOUBLE position_y;
+        OPTIONAL DOUBLE heading;
+        OPTIONAL BYTE_ARRAY scenario_id (UTF8);
+        OPTIONAL BYTE_ARRAY focal_track_id (UTF8);
+        OPTIONAL BYTE_ARRAY city (UTF8);
+    }";
+    let rows: Vec<(&Track, &ObjectState)> = scenario
+        .tracks
+        .iter()
+        .flat_map(|t| t.states.iter().map(move |s| (t, s)))
+        .collect();
+    let props = WriterProperties::builder()
+        .set_compression(Compression::SNAPPY)
+        .build();
+    let file = std::fs::File::create(path).unwrap();
+    let mut writer = SerializedFileWriter::new(
+        file,
+        Arc::new(parse_message_type(schema).unwrap()),
+        Arc::new(props),
+    )
+    .unwrap();
+    let mut group = writer.next_row_group().unwrap();
+    let defs = vec![1i16; rows.len()];
+    let strings = |f: &dyn Fn(usize) -> String| -> Vec<ByteArray> {
+        (0..rows.len())
+            .map(|r| ByteArray::from(f(r).as_str()))
+            .collect()
+    };
+    let focal = scenario.focal_track_id.clone().unwrap_or_default();
+    let mut column = 0;
+    while let Some(mut col) = group.next_column().unwrap() {
+        match column {
+            0 => {
+                let v: Vec<bool> = rows.iter().map(|(_, s)| s.observed).collect();
+                col.typed::<BoolType>().write_batch(&v, Some(&defs), None)
+            }
+            1 => col.typed::<ByteArrayType>().write_batch(
+                &strings(&|r| rows[r].0.id.clone()),
+                Some(&defs),
+                None,
+            ),
+            2 => col.typed::<ByteArrayType>().write_batch(
+                &strings(&|r| rows[r].0.object_type.clone()),
+                Some(&defs),
+                None,
+            ),
+            3 | 4 => {
+                let v: Vec<i64> = rows
+                    .iter()
+                    .map(|(t, s)| {
+                        if column == 3 {
+                            t.category
+                        } else {
+                            s.timestep as i64
+                        }
+                    })
+                    .collect();
+                col.typed::<Int64Type>().write_batch(&v, Some(&defs), None)
+            }
+            5..=7 => {
+                let v: Vec<f64> = rows
+                    .iter()
+                    .map(|(_, s)| match column {
+                        5 => s.position[0],
+                        6 => s.position[1],
+                        _ => s.heading,
+                    })
+                    .collect();
+                col.typed::<DoubleType>().write_batch(&v, Some(&defs), None)
+            }
+            8 => col.typed::<ByteArrayType>().write_batch(
+                &strings(&|_| scenario.scenario_id.clone()),
+                Some(&defs),
+                None,
+            ),
+            9 => col.typed::<ByteArrayType>().write_batch(
+                &strings(&|_| focal.clone()),
+                Some(&defs),
+                None,
+            ),
+            _ => col.typed::<ByteArrayType>().write_batch(
+                &strings(&|_| scenario.city.clone()),
+                Some(&defs),
+                None,
+            ),
+        }
+        .unwrap();
+        col.close().unwrap();
+        column += 1;
+    }
+    group.close().unwrap();
+    writer.close().unwrap();
+}
+
+#[test]
+fn command_line_names_each_bad_scenario_and_processes_the_others() {
+    // Copies of the real scenario folders under one root, four of them broken as users break
+    // them.
+    let root = scratch("bad-copies");
+    let copy = |name: &str, id: &str, map_of: &str| -> PathBuf {
+        let dir = root.join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        let scenario = format!("scenario_{id}.parquet");
+        std::fs::copy(data(&format!("av2/{id}/{scenario}")), dir.join(&scenario)).unwrap();
+        let map = format!("log_map_archive_{map_of}.json");
+        std::fs::copy(data(&format!("av2/{map_of}/{map}")), dir.join(map)).unwrap();
+        dir
+    };
+    let rewrite = |dir: &Path, id: &str, change: &dyn Fn(&mut Scenario)| {
+        let path = dir.join(format!("scenario_{id}.parquet"));
+        let mut scenario = read_scenario(&path).unwrap();
+        change(&mut scenario);
+        write_scenario_copy(&path, &scenario);
+    };
+    copy("good-austin", AUSTIN, AUSTIN);
+    // Rewritten unchanged: the writer keeps everything the reader sees.
+    let good = copy("good-pittsburgh", PITTSBURGH, PITTSBURGH);
+    rewrite(&good, PITTSBURGH, &|_| {});
+    let original = read_scenario(&data(&format!(
+        "av2/{PITTSBURGH}/scenario_{PITTSBURGH}.parquet"
+    )));
+    let rewritten = read_scenario(&good.join(format!("scenario_{PITTSBURGH}.parquet")));
+    assert_eq!(rewritten.unwrap(), original.unwrap());
+
+    let no_map = copy("missing-map", AUSTIN, AUSTIN);
+    std::fs::remove_file(no_map.join(format!("log_map_archive_{AUSTIN}.json"))).unwrap();
+    let no_focal = copy("no-focal", PITTSBURGH, PITTSBURGH);
+    rewrite(&no_focal, PITTSBURGH, &|s| {
+        for track in &mut s.tracks {
+            if track.category == 3 {
+                track.category = 2;
+            }
+        }
+    });
+    let gap = copy("gap-at-49", AUSTIN, AUSTIN);
+    rewrite(&gap, AUSTIN, &|s| {
+        for track in &mut s.tracks {
+            if track.category == 3 {
+                track.states.retain(|state| state.timestep != PRESENT);
+            }
+        }
+    });
+    // The other city's map: 2.6 km from the focal agent.
+    copy("other-city-map", AUSTIN, PITTSBURGH);
+
+    let out = root.join("scenes.safetensors");
+    let (ok, stdout, err) = smartrefine(&[
+        "av2",
+        "--root",
+        root.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("2 scenes"), "{stdout}");
+    assert!(
+        stdout.contains("4 of 6 scenario folders skipped"),
+        "{stdout}"
+    );
+    let skipped: Vec<&str> = err.lines().filter(|l| l.starts_with("skipped: ")).collect();
+    assert_eq!(skipped.len(), 4, "{err}");
+    for (folder, id, problem) in [
+        ("missing-map", AUSTIN, "no map beside the scenario"),
+        (
+            "no-focal",
+            PITTSBURGH,
+            "no focal track: no track has object_category 3",
+        ),
+        (
+            "gap-at-49",
+            AUSTIN,
+            "focal track 138951 has no row at step 49",
+        ),
+        (
+            "other-city-map",
+            AUSTIN,
+            "within 150 m of the focal agent at step 49",
+        ),
+    ] {
+        let scenario = format!("{folder}/scenario_{id}.parquet");
+        let line = skipped
+            .iter()
+            .find(|l| l.contains(&scenario))
+            .unwrap_or_else(|| panic!("no message names {scenario}: {err}"));
+        assert!(line.contains(problem), "{folder}: {line}");
+    }
+    let batch = read_batch(&out).unwrap();
+    let ids: Vec<String> = batch
+        .ids
+        .as_ref()
+        .unwrap()
+        .iter()
+        .map(|i| i.scenario_id.clone())
+        .collect();
+    assert_eq!(ids, [AUSTIN, PITTSBURGH]);
+
+    // The demo skips the same folders and draws the others.
+    let pictures = root.join("pictures");
+    let (ok, stdout, err) = smartrefine(&[
+        "demo",
+        "--av2",
+        root.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--out",
+        pictures.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(
+        err.lines().filter(|l| l.starts_with("skipped: ")).count(),
+        4,
+        "{err}"
+    );
+    assert!(
+        stdout.contains(AUSTIN) && stdout.contains(PITTSBURGH),
+        "{stdout}"
+    );
+    for id in [AUSTIN, PITTSBURGH] {
+        assert!(pictures.join(format!("av2-{id}.svg")).is_file(), "{id}");
+    }
 }
 
 /// Reads a submission back with the parquet crate: (scenario, track, probability, xs, ys) rows.

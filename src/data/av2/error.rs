@@ -42,11 +42,12 @@ pub enum Av2Error {
     #[error("{path}: not a valid Argoverse 2 map: {reason}")]
     Map { path: String, reason: String },
     #[error(
-        "{path}: no lane centerline point within {radius} m of the focal agent at step {step} \
-         (world position {x:.2}, {y:.2}); is this the scenario's map?"
+        "{scenario}: no lane centerline point of {map} within {radius} m of the focal agent at \
+         step {step} (world position {x:.2}, {y:.2}); is this the scenario's map?"
     )]
     NoLanesNearby {
-        path: String,
+        scenario: String,
+        map: String,
         radius: f64,
         step: usize,
         x: f64,

@@ -118,7 +118,8 @@ pub fn focal_scene(
     }
     if lanes.is_empty() {
         return Err(Av2Error::NoLanesNearby {
-            path: map_path.to_string(),
+            scenario: path.to_string(),
+            map: map_path.to_string(),
             radius: LANE_RADIUS,
             step: PRESENT,
             x: offset[0],
