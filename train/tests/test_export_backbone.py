@@ -135,6 +135,36 @@ class ExportBackboneTest(unittest.TestCase):
         with self.assertRaisesRegex(eb.ExportError, "scenario-b.pkl: `traj` has shape \\[6, 30, 2\\], expected \\[K, 60, 2\\]"):
             eb.export(self.base, self.dir / "store", self.dir / "out.safetensors")
 
+    def test_command_line_reports_bad_inputs_with_exit_code_2(self):
+        made_up_store(self.dir / "store", self.rng)
+        out = self.dir / "out.safetensors"
+        self.assertEqual(eb.main(["--store", str(self.dir / "store"), "--base", str(self.base), "--out", str(out)]), 0)
+        self.assertEqual(eb.read_batch(out)[0]["traj"].shape, (3, K, T, 2))
+        cases = []
+        # A value that is not finite.
+        bad = {"traj": np.full((K, T, 2), np.nan), "embed": np.zeros((K, D))}
+        cases.append(("nan", bad, "scenario-b.pkl: `traj` or `embed` holds a value that is not finite"))
+        # K differing from the first scenario's.
+        bad = {"traj": np.zeros((K - 1, T, 2)), "embed": np.zeros((K - 1, D))}
+        cases.append(("k", bad, "scenario-b.pkl: K = 5, D = 128, but the first scenario has K = 6, D = 128"))
+        # Not the dict eval_store.py writes.
+        cases.append(("list", [1, 2, 3], "scenario-b.pkl: expected a dict with `traj`"))
+        for name, entry, message in cases:
+            with open(self.dir / "store" / "scenario-b.pkl", "wb") as handle:
+                pickle.dump(entry, handle)
+            target = self.dir / f"{name}.safetensors"
+            with self.assertRaisesRegex(eb.ExportError, message.replace("[", "\\[").replace("(", "\\(")):
+                eb.export(self.base, self.dir / "store", target)
+            self.assertFalse(target.exists(), name)
+        code = eb.main(["--store", str(self.dir / "store"), "--base", str(self.base), "--out", str(self.dir / "x.safetensors")])
+        self.assertEqual(code, 2)
+        # A batch without scene identities (not made by `smartrefine av2`).
+        tensors, _ = eb.read_batch(self.base)
+        plain = self.dir / "plain.safetensors"
+        save_file(tensors, str(plain), metadata={"source": "smartrefine synth"})
+        with self.assertRaisesRegex(eb.ExportError, "no `scene_ids` metadata"):
+            eb.export(plain, self.dir / "store", out)
+
     def test_real_scenarios_through_the_engine(self):
         binary = REPO / "target" / "release" / "smartrefine"
         if not binary.exists():
