@@ -2,7 +2,8 @@
 // tile (8 neighbours, rows rg*8..rg*8+8; 8 channels, columns cg*8..cg*8+8) as 16 named vec4
 // values (never an indexed array, so every access stays in registers), and the helpers that
 // multiply, normalise and store such blocks. `Rows` holds one scalar per row of a block.
-// Row-wise LayerNorm sums cross the 8 invocations of a row group through `row_partial`.
+// Row-wise LayerNorm sums cross the 8 invocations of a row group with `rows_across_group`,
+// defined by tile_rows.wgsl (workgroup memory) or tile_rows_subgroup.wgsl (subgroup sums).
 
 struct Block {
     r0a: vec4<f32>,  // row 0, columns 0-3
@@ -27,8 +28,6 @@ struct Rows {
     lo: vec4<f32>,  // rows 0-3
     hi: vec4<f32>,  // rows 4-7
 }
-
-var<workgroup> row_partial: array<vec4<f32>, 128>;  // [64 rows][8 column groups]
 
 // Every row equal to the columns (a, b).
 fn block_splat(a: vec4<f32>, b: vec4<f32>) -> Block {
@@ -72,38 +71,6 @@ fn block_row_squares(x: Block) -> Rows {
         vec4<f32>(dot(x.r0a, x.r0a) + dot(x.r0b, x.r0b), dot(x.r1a, x.r1a) + dot(x.r1b, x.r1b), dot(x.r2a, x.r2a) + dot(x.r2b, x.r2b), dot(x.r3a, x.r3a) + dot(x.r3b, x.r3b)),
         vec4<f32>(dot(x.r4a, x.r4a) + dot(x.r4b, x.r4b), dot(x.r5a, x.r5a) + dot(x.r5b, x.r5b), dot(x.r6a, x.r6a) + dot(x.r6b, x.r6b), dot(x.r7a, x.r7a) + dot(x.r7b, x.r7b)),
     );
-}
-
-// Sums `p` over the 8 invocations sharing row group `rg` (call from uniform control flow).
-// Row j's 8 partial sums sit in row_partial[2 j] and [2 j + 1], read back as two vec4.
-fn rows_across_group(p: Rows, rg: u32, cg: u32) -> Rows {
-    let at = rg * 16u + cg / 4u;
-    let c = cg % 4u;
-    row_partial[at + 0u][c] = p.lo.x;
-    row_partial[at + 2u][c] = p.lo.y;
-    row_partial[at + 4u][c] = p.lo.z;
-    row_partial[at + 6u][c] = p.lo.w;
-    row_partial[at + 8u][c] = p.hi.x;
-    row_partial[at + 10u][c] = p.hi.y;
-    row_partial[at + 12u][c] = p.hi.z;
-    row_partial[at + 14u][c] = p.hi.w;
-    workgroupBarrier();
-    let one = vec4<f32>(1.0);
-    let b = rg * 16u;
-    let lo = vec4<f32>(
-        dot(row_partial[b + 0u] + row_partial[b + 1u], one),
-        dot(row_partial[b + 2u] + row_partial[b + 3u], one),
-        dot(row_partial[b + 4u] + row_partial[b + 5u], one),
-        dot(row_partial[b + 6u] + row_partial[b + 7u], one),
-    );
-    let hi = vec4<f32>(
-        dot(row_partial[b + 8u] + row_partial[b + 9u], one),
-        dot(row_partial[b + 10u] + row_partial[b + 11u], one),
-        dot(row_partial[b + 12u] + row_partial[b + 13u], one),
-        dot(row_partial[b + 14u] + row_partial[b + 15u], one),
-    );
-    workgroupBarrier();
-    return Rows(lo, hi);
 }
 
 // x_r - m_r for every row.

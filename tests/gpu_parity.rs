@@ -128,3 +128,26 @@ fn an_all_skipped_batch_dispatches_no_refinement_work() {
         "skipped scenes return their proposals"
     );
 }
+
+/// The kernels for any adapter (no subgroup operations) on the same adapter: the same outputs
+/// as the CPU reference, so both kinds of kernels stay covered wherever subgroups exist.
+#[test]
+fn kernels_without_subgroups_match_the_cpu() {
+    for case in ["argo1", "av2"] {
+        let weights = weights(case);
+        if gpu_backend(&weights).is_none() {
+            return;
+        }
+        let mut gpu = smartrefine::gpu::GpuBackend::without_subgroups(
+            weights.clone(),
+            smartrefine::gpu::AdapterRequirement::Any,
+        )
+        .unwrap();
+        let batch = scenes(case);
+        let policy = Policy::fixed(weights.config.iterations);
+        let got = refine(&mut gpu, &weights.config, &batch, &policy).unwrap();
+        let mut cpu = CpuBackend::new(weights.clone());
+        let want = refine(&mut cpu, &weights.config, &batch, &policy).unwrap();
+        assert_outputs_match(&format!("{case} without subgroups"), &got, &want);
+    }
+}

@@ -5,7 +5,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::context::GpuContext;
-use super::pipelines::{ATTEND, Kernel, Slot, TILE};
+use super::pipelines::{ATTEND, Kernel, Slot, TILE, TILE_ROWS, TILE_ROWS_SUBGROUP};
 use super::weights::{BlockAt, LinearAt, MlpAt, NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, NormAt};
 use crate::error::Result;
 use crate::model::{HIDDEN, ModelConfig};
@@ -14,8 +14,8 @@ use crate::model::{HIDDEN, ModelConfig};
 pub const MAX_HEADS: usize = 8;
 
 /// Workgroup memory the kernel declares, bytes: attend.wgsl's arrays (activation tile, weights,
-/// folded keys, flag combinations, inputs, queue, scan, softmax state), tile.wgsl's row
-/// partials and common.wgsl's reduction and staging arrays.
+/// folded keys, flag combinations, inputs, queue, scan, softmax state), tile_rows.wgsl's row
+/// partials (absent from the subgroup variant) and common.wgsl's reduction and staging arrays.
 pub const WORKGROUP_BYTES: u32 =
     16384 + 2048 + 2048 + 3072 + 1024 + 256 + 512 + 256 + 96 + 12 + 2048 + 256 + 1024;
 
@@ -71,7 +71,20 @@ const SLOTS: [(u32, Slot); 10] = [
 ];
 
 pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {
-    Kernel::new(ctx, "attend", &format!("{TILE}\n{ATTEND}"), true, &SLOTS)
+    // LayerNorm row sums by subgroup operations where a subgroup is exactly one row group of
+    // the register tiles (8 invocations); elsewhere through workgroup memory.
+    let rows = if ctx.subgroup_size == Some(8) {
+        TILE_ROWS_SUBGROUP
+    } else {
+        TILE_ROWS
+    };
+    Kernel::new(
+        ctx,
+        "attend",
+        &format!("{TILE}\n{rows}\n{ATTEND}"),
+        true,
+        &SLOTS,
+    )
 }
 
 pub fn params(

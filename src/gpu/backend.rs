@@ -53,9 +53,10 @@ pub struct GpuBackend {
     scene_cap: Option<usize>,
 }
 
-/// What the kernels need of an adapter.
-fn requirements() -> Requirements {
+/// What the kernels need of an adapter (`subgroups`: use subgroup operations where offered).
+fn requirements(subgroups: bool) -> Requirements {
     Requirements {
+        subgroups,
         // attend.wgsl: weights (twice), lanes, scenes, anchors, x, attended, edges.
         storage_buffers_per_stage: 8,
         uniform_buffers_per_stage: 2,
@@ -68,6 +69,23 @@ fn requirements() -> Requirements {
 impl GpuBackend {
     /// A backend on the adapter `requirement` prefers.
     pub fn new(weights: Arc<Weights>, requirement: AdapterRequirement) -> Result<Self> {
+        Self::build(weights, requirement, true)
+    }
+
+    /// `new` with the kernels every adapter runs, never subgroup operations (to compare the
+    /// two kinds of kernels on one adapter).
+    pub fn without_subgroups(
+        weights: Arc<Weights>,
+        requirement: AdapterRequirement,
+    ) -> Result<Self> {
+        Self::build(weights, requirement, false)
+    }
+
+    fn build(
+        weights: Arc<Weights>,
+        requirement: AdapterRequirement,
+        subgroups: bool,
+    ) -> Result<Self> {
         let config = weights.config.clone();
         if config.num_heads > attend::MAX_HEADS || HIDDEN % config.num_heads != 0 {
             return Err(Error::Device(format!(
@@ -77,7 +95,7 @@ impl GpuBackend {
                 config.num_heads
             )));
         }
-        let ctx = GpuContext::open(requirement, &requirements())?;
+        let ctx = GpuContext::open(requirement, &requirements(subgroups))?;
         let alignment = u64::from(ctx.limits.min_uniform_buffer_offset_alignment);
         if PARAMS_RECORD % alignment != 0 || NEIGHBOUR_STRIDE_BYTES % alignment != 0 {
             return Err(Error::Device(format!(

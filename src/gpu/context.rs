@@ -10,6 +10,8 @@ use crate::error::{Error, Result};
 /// What the kernels need from a device; `check` names the first limit an adapter misses.
 #[derive(Debug, Clone, Copy)]
 pub struct Requirements {
+    /// Request subgroup operations where the adapter offers them.
+    pub subgroups: bool,
     pub storage_buffers_per_stage: u32,
     pub uniform_buffers_per_stage: u32,
     pub workgroup_storage_bytes: u32,
@@ -64,6 +66,9 @@ pub struct GpuContext {
     pub queue: wgpu::Queue,
     pub adapter: AdapterSummary,
     pub limits: wgpu::Limits,
+    /// The subgroup width, where the device runs subgroup operations and all its subgroups are
+    /// equally wide.
+    pub subgroup_size: Option<u32>,
 }
 
 impl GpuContext {
@@ -99,9 +104,18 @@ impl GpuContext {
         let summary = AdapterSummary::of(adapter);
         let limits = adapter.limits();
         needs.check(&limits, &summary)?;
+        let subgroups = if needs.subgroups {
+            adapter.features() & wgpu::Features::SUBGROUP
+        } else {
+            wgpu::Features::empty()
+        };
+        let info = adapter.get_info();
+        let subgroup_size = (!subgroups.is_empty()
+            && info.subgroup_min_size == info.subgroup_max_size)
+            .then_some(info.subgroup_min_size);
         let descriptor = wgpu::DeviceDescriptor {
             label: Some("smartrefine"),
-            required_features: wgpu::Features::empty(),
+            required_features: subgroups,
             required_limits: limits.clone(),
             ..Default::default()
         };
@@ -112,6 +126,7 @@ impl GpuContext {
             queue,
             adapter: summary,
             limits,
+            subgroup_size,
         })
     }
 

@@ -21,6 +21,8 @@ pub const START: &str = include_str!("../../shaders/start.wgsl");
 pub const ANCHORS: &str = include_str!("../../shaders/anchors.wgsl");
 pub const ATTEND: &str = include_str!("../../shaders/attend.wgsl");
 pub const TILE: &str = include_str!("../../shaders/tile.wgsl");
+pub const TILE_ROWS: &str = include_str!("../../shaders/tile_rows.wgsl");
+pub const TILE_ROWS_SUBGROUP: &str = include_str!("../../shaders/tile_rows_subgroup.wgsl");
 pub const UPDATE: &str = include_str!("../../shaders/update.wgsl");
 pub const HEAD: &str = include_str!("../../shaders/head.wgsl");
 
