@@ -1,5 +1,6 @@
 //! `smartrefine demo`: the whole system on synthetic scenes in one command: backbone proposals,
-//! fixed and adaptive refinement, accuracy, compute, speed, and pictures.
+//! fixed and adaptive refinement, accuracy, compute, speed, and pictures; with `--av2`, the same
+//! on real Argoverse 2 scenes drawn over their maps.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -8,7 +9,8 @@ use clap::Args;
 use smartrefine::Result;
 use smartrefine::data::synth::SynthConfig;
 use smartrefine::demo::{
-    DemoOptions, Provenance, TableStyle, render_table, render_transitions, run as run_demo,
+    Av2DemoOptions, DemoOptions, Provenance, TableStyle, provenance, render_table,
+    render_transitions, run as run_demo, run_av2,
 };
 use smartrefine::engine::Device;
 use smartrefine::schedule::ScoreReduce;
@@ -48,9 +50,24 @@ pub struct DemoArgs {
     /// Scene pictures to draw.
     #[arg(long, default_value_t = 4)]
     pictures: usize,
+    /// Run on real Argoverse 2 scenes instead: a scenario folder (scenario_<id>.parquet and
+    /// log_map_archive_<id>.json) or a folder of them. Implies the av2 horizon; draws every
+    /// scene; the first --threshold (default 0.5) is the adaptive run's.
+    #[arg(long)]
+    av2: Option<PathBuf>,
     /// Print the tables as Markdown (for documents) instead of aligned text.
     #[arg(long)]
     markdown: bool,
+}
+
+impl DemoArgs {
+    fn table_style(&self) -> TableStyle {
+        if self.markdown {
+            TableStyle::Markdown
+        } else {
+            TableStyle::Text
+        }
+    }
 }
 
 /// `weights/<name>` under the working directory, else under the source checkout.
@@ -72,7 +89,7 @@ fn default_weights(config: SynthConfig) -> PathBuf {
 
 /// What trained weights say about their training: data, and validation minFDE against the
 /// backbone's.
-fn trained_note(weights: &Path) -> Result<String> {
+fn trained_note(weights: &Path, scenes: &str) -> Result<String> {
     let file = TensorFile::open(weights)?;
     let meta = file.metadata();
     let get = |key: &str| meta.get(key).map(String::as_str).unwrap_or("?");
@@ -94,11 +111,14 @@ fn trained_note(weights: &Path) -> Result<String> {
             ";\nvalidation minFDE {refined:.3} m against the backbone's {backbone:.3} m"
         ));
     }
-    note.push_str(". This demo's scenes come from another seed.\n");
+    note.push_str(&format!(". {scenes}\n"));
     Ok(note)
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
+    if let Some(dir) = args.av2.clone() {
+        return run_av2_demo(&args, dir);
+    }
     let weights = args
         .weights
         .clone()
@@ -123,28 +143,14 @@ pub fn run(args: DemoArgs) -> Result<()> {
         args.seed,
         weights.display()
     );
-    match provenance {
-        Provenance::Untrained => println!(
-            "\nNOTE: these weights are UNTRAINED (initialised as the official code initialises \
-             the model, never trained).\nRefinement with them does not improve accuracy, and \
-             their quality scores carry no information:\nthe table shows the machinery \
-             (schedules, iteration counts, compute, speed), not the method's benefit.\n\
-             Trained weights go in weights/{}-synth.safetensors; the demo uses them when present.\n",
-            args.config
-        ),
-        Provenance::Unknown => println!(
-            "\nNOTE: {} does not say whether it was trained (no `trained` metadata); read the \
-             numbers accordingly.\n",
-            weights.display()
-        ),
-        Provenance::Trained => println!("{}", trained_note(&weights)?),
-    }
+    provenance_note(
+        provenance,
+        &weights,
+        args.config,
+        "This demo's scenes come from another seed.",
+    )?;
     let report = run_demo(&options)?;
-    let style = if args.markdown {
-        TableStyle::Markdown
-    } else {
-        TableStyle::Text
-    };
+    let style = args.table_style();
     println!("device: {}", report.device);
     println!(
         "scene generation (maps, driving, backbone): {:.0} scenes/s\n",
@@ -162,13 +168,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         );
     }
     print!("{}", render_table(&report.rows, style));
-    println!(
-        "\nminADE/minFDE in metres over the best of {} modes; MR: minFDE > 2 m; brier-minFDE adds \
-         (1 - p_best)^2.\nMFLOPs per scene: refinement only, counted from the real neighbour and \
-         iteration counts (smartrefine::flops);\nscenes/s measured on this run (backbone alone: \
-         the backbone's own speed).",
-        smartrefine::data::backbone::MODES
-    );
+    print_legend();
     println!(
         "\nwhat each iteration of a fixed run does (the paper's Fig. 5): scenes by best-mode FDE, \
          trajectories by their own FDE,\nchanges beyond 1 cm; the last columns: scenes whose \
@@ -178,6 +178,126 @@ pub fn run(args: DemoArgs) -> Result<()> {
     println!("\npictures:");
     for p in &report.pictures {
         println!("  {}", p.display());
+    }
+    Ok(())
+}
+
+fn print_legend() {
+    println!(
+        "\nminADE/minFDE in metres over the best of {} modes; MR: minFDE > 2 m; brier-minFDE adds \
+         (1 - p_best)^2.\nMFLOPs per scene: refinement only, counted from the real neighbour and \
+         iteration counts (smartrefine::flops);\nscenes/s measured on this run (backbone alone: \
+         the backbone's own speed).",
+        smartrefine::data::backbone::MODES
+    );
+}
+
+/// What the weights' provenance means for the numbers that follow.
+fn provenance_note(
+    provenance: Provenance,
+    weights: &Path,
+    config: SynthConfig,
+    scenes: &str,
+) -> Result<()> {
+    match provenance {
+        Provenance::Untrained => println!(
+            "\nNOTE: these weights are UNTRAINED (initialised as the official code initialises \
+             the model, never trained).\nRefinement with them does not improve accuracy, and \
+             their quality scores carry no information:\nthe table shows the machinery \
+             (schedules, iteration counts, compute, speed), not the method's benefit.\n\
+             Trained weights go in weights/{config}-synth.safetensors; the demo uses them when \
+             present.\n"
+        ),
+        Provenance::Unknown => println!(
+            "\nNOTE: {} does not say whether it was trained (no `trained` metadata); read the \
+             numbers accordingly.\n",
+            weights.display()
+        ),
+        Provenance::Trained => println!("{}", trained_note(weights, scenes)?),
+    }
+    Ok(())
+}
+
+/// `demo --av2 DIR`: real scenes, one picture each.
+fn run_av2_demo(args: &DemoArgs, input: PathBuf) -> Result<()> {
+    let config = SynthConfig::AV2;
+    let weights = args
+        .weights
+        .clone()
+        .unwrap_or_else(|| default_weights(config));
+    let options = Av2DemoOptions {
+        input: input.clone(),
+        weights: weights.clone(),
+        device: args.device,
+        threshold: args.threshold.first().copied().unwrap_or(0.5),
+        out_dir: args.out.clone(),
+    };
+    println!(
+        "smartrefine demo: Argoverse 2 scenes from {}, weights {}",
+        input.display(),
+        weights.display()
+    );
+    provenance_note(
+        provenance(&weights)?,
+        &weights,
+        config,
+        "The scenes below are real Argoverse 2 scenes.",
+    )?;
+    let report = run_av2(&options)?;
+    for (_, reason) in &report.skipped {
+        eprintln!("skipped: {reason}");
+    }
+    println!("device: {}\n", report.device);
+    println!(
+        "{:<36}  {:<10}  {:<18}  {:>5}  {:>8}  {:>9}  {:>9}  {:>9}  {:>5}",
+        "scenario",
+        "city",
+        "focal track",
+        "lanes",
+        "points",
+        "FDE prop",
+        "FDE fixed",
+        "FDE adapt",
+        "iters"
+    );
+    for s in &report.scenes {
+        let fde = |i: usize| s.fde.map_or("-".to_string(), |f| format!("{:.2}", f[i]));
+        println!(
+            "{:<36}  {:<10}  {:<18}  {:>5}  {:>8}  {:>9}  {:>9}  {:>9}  {:>5}",
+            s.scenario_id,
+            s.city,
+            format!("{} {}", s.object_type, s.track_id),
+            s.lane_segments,
+            s.lane_points,
+            fde(0),
+            fde(1),
+            fde(2),
+            s.adaptive_iterations
+        );
+    }
+    println!(
+        "\nlanes: lane segments within 150 m of the focal agent; points: their centerline points;\n\
+         FDE: best-mode final displacement (m) of the backbone's proposals, after {} fixed \
+         iterations and adaptively (threshold {}); \"-\": no future in the file, nothing to \
+         score;\niters: iterations the adaptive run spent.",
+        report.iterations, report.threshold
+    );
+    if report.rows.is_empty() {
+        println!("\nno scene has a future in its file: there is no ground truth to score against.");
+    } else {
+        println!();
+        print!("{}", render_table(&report.rows, args.table_style()));
+        print_legend();
+    }
+    println!("\npictures:");
+    for s in &report.scenes {
+        println!("  {}", s.picture.display());
+    }
+    if !report.skipped.is_empty() {
+        println!(
+            "\n{} scenario folder(s) skipped (reasons on standard error)",
+            report.skipped.len()
+        );
     }
     Ok(())
 }

@@ -5,7 +5,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::context::GpuContext;
-use super::pipelines::{ATTEND, Kernel, Slot, TILE};
+use super::pipelines::{ATTEND, Kernel, Slot, TILE, TILE_ROWS, TILE_ROWS_SUBGROUP};
 use super::weights::{BlockAt, LinearAt, MlpAt, NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, NormAt};
 use crate::error::Result;
 use crate::model::{HIDDEN, ModelConfig};
@@ -14,8 +14,8 @@ use crate::model::{HIDDEN, ModelConfig};
 pub const MAX_HEADS: usize = 8;
 
 /// Workgroup memory the kernel declares, bytes: attend.wgsl's arrays (activation tile, weights,
-/// folded keys, flag combinations, inputs, queue, scan, softmax state), tile.wgsl's row
-/// partials and common.wgsl's reduction and staging arrays.
+/// folded keys, flag combinations, inputs, queue, scan, softmax state), tile_rows.wgsl's row
+/// partials (absent from the subgroup variant) and common.wgsl's reduction and staging arrays.
 pub const WORKGROUP_BYTES: u32 =
     16384 + 2048 + 2048 + 3072 + 1024 + 256 + 512 + 256 + 96 + 12 + 2048 + 256 + 1024;
 
@@ -41,7 +41,9 @@ pub struct AttendParams {
     pub origin_mlp: MlpAt,
     /// Offsets of the second-layer biases of `module_list.0` and `.1`, words.
     pub lane_bias: [u32; 2],
-    pub _pad: [u32; 2],
+    /// Always 0: the shader's rounding fence (`rounded` in attend.wgsl).
+    pub fence: u32,
+    pub _pad: u32,
     pub norm1: NormAt,
     pub lin_q: LinearAt,
     /// Row-major.
@@ -69,7 +71,20 @@ const SLOTS: [(u32, Slot); 10] = [
 ];
 
 pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {
-    Kernel::new(ctx, "attend", &format!("{TILE}\n{ATTEND}"), true, &SLOTS)
+    // LayerNorm row sums by subgroup operations where a subgroup is exactly one row group of
+    // the register tiles (8 invocations); elsewhere through workgroup memory.
+    let rows = if ctx.subgroup_size == Some(8) {
+        TILE_ROWS_SUBGROUP
+    } else {
+        TILE_ROWS
+    };
+    Kernel::new(
+        ctx,
+        "attend",
+        &format!("{TILE}\n{rows}\n{ATTEND}"),
+        true,
+        &SLOTS,
+    )
 }
 
 pub fn params(
@@ -92,7 +107,8 @@ pub fn params(
         key_scale: 1.0 / (head_dim as f32).sqrt(),
         origin_mlp: block.origin_mlp,
         lane_bias: block.lane_bias,
-        _pad: [0; 2],
+        fence: 0,
+        _pad: 0,
         norm1: block.norm1,
         lin_q: block.lin_q,
         lin_k: block.lin_k,
