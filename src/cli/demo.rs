@@ -13,7 +13,7 @@ use smartrefine::demo::{
     render_transitions, run as run_demo, run_av2,
 };
 use smartrefine::engine::Device;
-use smartrefine::schedule::ScoreReduce;
+use smartrefine::schedule::{DEFAULT_REDUCE, ScoreReduce};
 use smartrefine::tensor_file::TensorFile;
 
 #[derive(Args)]
@@ -41,8 +41,8 @@ pub struct DemoArgs {
     #[arg(long, value_delimiter = ',')]
     threshold: Vec<f32>,
     /// Score reductions for the adaptive rows (comma-separated: mean, max, min); each threshold
-    /// runs with each.
-    #[arg(long, value_delimiter = ',', default_value = "mean")]
+    /// runs with each. Default: the engine's default reduction (`refine --score-reduce`).
+    #[arg(long, value_delimiter = ',', default_values_t = [DEFAULT_REDUCE])]
     score_reduce: Vec<ScoreReduce>,
     /// Folder for the pictures.
     #[arg(long, default_value = "smartrefine-demo")]
