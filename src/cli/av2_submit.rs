@@ -6,7 +6,9 @@ use std::path::PathBuf;
 
 use clap::Args;
 use smartrefine::data::av2::submission::{mode_probabilities, submission};
-use smartrefine::scene::{RefineOutput, read_batch};
+use smartrefine::scene::read_batch;
+
+use super::read_prediction;
 use smartrefine::tensor_file::write_atomic;
 use smartrefine::{Error, Result};
 
@@ -29,22 +31,7 @@ pub fn run(args: Av2SubmitArgs) -> Result<()> {
     let (traj, logits) = match &args.pred {
         None => (batch.traj.clone(), None),
         Some(path) => {
-            let pred = RefineOutput::read(path)?;
-            if pred.scenes() != batch.scenes()
-                || pred.modes != batch.modes
-                || pred.steps != batch.steps
-            {
-                return Err(Error::Input(format!(
-                    "{}: holds S = {}, K = {}, T = {}, but the scene batch has S = {}, K = {}, T = {}",
-                    path.display(),
-                    pred.scenes(),
-                    pred.modes,
-                    pred.steps,
-                    batch.scenes(),
-                    batch.modes,
-                    batch.steps
-                )));
-            }
+            let pred = read_prediction(path, &batch)?;
             (pred.traj, Some(pred.pi))
         }
     };

@@ -4,7 +4,9 @@ use std::path::PathBuf;
 
 use clap::Args;
 use smartrefine::metrics::evaluate;
-use smartrefine::scene::{RefineOutput, read_batch};
+use smartrefine::scene::read_batch;
+
+use super::read_prediction;
 use smartrefine::{Error, Result};
 
 #[derive(Args)]
@@ -31,22 +33,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let metrics = match &args.pred {
         None => evaluate(&batch, &batch.traj, None)?,
         Some(path) => {
-            let pred = RefineOutput::read(path)?;
-            if pred.scenes() != batch.scenes()
-                || pred.modes != batch.modes
-                || pred.steps != batch.steps
-            {
-                return Err(Error::Input(format!(
-                    "{}: holds S = {}, K = {}, T = {}, but the scene batch has S = {}, K = {}, T = {}",
-                    path.display(),
-                    pred.scenes(),
-                    pred.modes,
-                    pred.steps,
-                    batch.scenes(),
-                    batch.modes,
-                    batch.steps
-                )));
-            }
+            let pred = read_prediction(path, &batch)?;
             evaluate(&batch, &pred.traj, Some(&pred.pi))?
         }
     };

@@ -10,12 +10,13 @@ mod init_weights;
 mod refine;
 mod synth;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::{Args, Parser, Subcommand};
-use smartrefine::Result;
 use smartrefine::engine::Device;
+use smartrefine::scene::{RefineOutput, SceneBatch};
 use smartrefine::schedule::{DEFAULT_REDUCE, DEFAULT_THRESHOLD, Policy, ScoreReduce};
+use smartrefine::{Error, Result};
 
 #[derive(Parser)]
 #[command(
@@ -101,4 +102,23 @@ pub struct EngineArgs {
     /// Compute path: cpu (fused), reference (readable f64 reference), gpu, or auto.
     #[arg(long, default_value_t = Device::Auto)]
     pub device: Device,
+}
+
+/// Reads a `refine` output for `batch` (`eval --pred`, `av2-submit --pred`): its S, K and T must
+/// be the batch's.
+fn read_prediction(path: &Path, batch: &SceneBatch) -> Result<RefineOutput> {
+    let pred = RefineOutput::read(path)?;
+    if pred.scenes() != batch.scenes() || pred.modes != batch.modes || pred.steps != batch.steps {
+        return Err(Error::Input(format!(
+            "{}: holds S = {}, K = {}, T = {}, but the scene batch has S = {}, K = {}, T = {}",
+            path.display(),
+            pred.scenes(),
+            pred.modes,
+            pred.steps,
+            batch.scenes(),
+            batch.modes,
+            batch.steps
+        )));
+    }
+    Ok(pred)
 }
