@@ -15,53 +15,9 @@
 //   4. Epilogue (lane = channel): m = W_v_h nbar_h + b_v_h per head (sum alpha = 1), or 0 when
 //      nothing was retrieved. Writes m and the neighbour count (the `edges` output).
 // Dispatcher: src/gpu/attend.rs. Per-neighbour weights come from a uniform region laid out by
-// src/gpu/weights.rs (`neighbour_region`).
+// src/gpu/weights.rs (`neighbour_region`). Params, records, bindings and geometry: attend_io.wgsl.
 
-const MAX_HEADS: u32 = 8u;
 const PAD_STRIDE: u32 = 65u;  // CHANNELS + 1: rows of the neighbour tile, padded
-const NEG_BIG: f32 = -3.0e38;
-
-struct AttendParams {
-    modes: u32,           // K
-    segments: u32,        // N
-    segment: u32,         // s, this block
-    iteration: u32,       // i (0-based)
-    max_iterations: u32,  // I', rows of `edges` per scene
-    heads: u32,           // attention heads (<= MAX_HEADS)
-    head_dim: u32,        // H / heads
-    key_scale: f32,       // 1 / sqrt(head_dim)
-    origin_mlp: MlpAt,    // lane_embed.module_list.2
-    lane_bias0: u32,      // offset of module_list.0's second-layer bias
-    lane_bias1: u32,      // offset of module_list.1's second-layer bias
-    fence: u32,           // 0 at run time, unknown to the compiler: see `rounded`
-    pad1: u32,
-    norm1: NormAt,
-    lin_q: LinearAt,
-    lin_k: LinearAt,      // row-major
-    lin_v: LinearAt,
-}
-
-struct Lane {
-    position: vec2<f32>,  // scene frame, metres
-    vector: vec2<f32>,    // next point minus this one, metres
-    flags: u32,           // bit 0 intersection, bits 1-2 turn direction, bit 3 traffic control
-    pad: u32,
-}
-
-struct Scene {
-    origin: vec2<f32>,
-    rotation: vec2<f32>,
-    lanes: vec2<u32>,
-    pad: vec2<u32>,
-}
-
-struct Anchor {
-    position: vec2<f32>,
-    heading: vec2<f32>,
-    radius: f32,
-    scene: u32,
-    pad: vec2<u32>,
-}
 
 // vec4 offsets of the neighbour region (weights.rs, NEIGHBOUR_WORDS = 3424 vec4).
 const IN0: u32 = 0u;       // module_list.0 first layer: W^T rows x, y; bias; LN gamma; LN beta
@@ -80,14 +36,7 @@ const OUT_B: u32 = 3408u;
 
 struct NeighbourWeights { v: array<vec4<f32>, 3424> }
 
-@group(0) @binding(0) var<uniform> params: AttendParams;
 @group(0) @binding(2) var<uniform> nw: NeighbourWeights;
-@group(0) @binding(3) var<storage, read> lanes: array<Lane>;
-@group(0) @binding(4) var<storage, read> scenes: array<Scene>;
-@group(0) @binding(5) var<storage, read> anchors: array<Anchor>;       // [A, N, K]
-@group(0) @binding(6) var<storage, read> state_x: array<f32>;          // [S, K, H]
-@group(0) @binding(7) var<storage, read_write> attended: array<f32>;   // [A, K, H]
-@group(0) @binding(8) var<storage, read_write> edges: array<i32>;      // [S, I', N, K]
 
 var<workgroup> act: array<vec4<f32>, 1024>;        // [H features][CHANNELS rows / 4] activation tile
 var<workgroup> tile_w: array<vec4<f32>, 128>;      // [CHANNELS rows][MAX_HEADS / 4] logits, then weights
@@ -102,22 +51,6 @@ var<workgroup> run_sum: array<f32, MAX_HEADS>;
 var<workgroup> run_fix: array<f32, MAX_HEADS>;
 var<workgroup> lane_range: vec2<u32>;
 var<workgroup> found_now: u32;
-
-// `v` unchanged, behind an integer operation the compiler cannot fold (`params.fence` is 0):
-// the f32 operation producing `v` is rounded on its own, never fused into an FMA.
-fn rounded(v: f32) -> f32 {
-    return bitcast<f32>(bitcast<u32>(v) ^ params.fence);
-}
-
-// |d| as the reference's `(dx * dx + dy * dy).sqrt()`, squares rounded on their own, so that a
-// point at the radius is decided as the reference decides it.
-fn distance(d: vec2<f32>) -> f32 {
-    return sqrt(rounded(d.x * d.x) + rounded(d.y * d.y));
-}
-
-fn rotate_into(v: vec2<f32>, heading: vec2<f32>) -> vec2<f32> {
-    return vec2<f32>(heading.x * v.x + heading.y * v.y, -heading.y * v.x + heading.x * v.y);
-}
 
 // ReLU(LayerNorm(W f + b)) of a 2-input layer (region at vec4 offset `at`) for this block's
 // rows; the inputs are planes `plane` (x) and `plane + 1` (y) of `in_plane`.

@@ -1,14 +1,20 @@
-//! Dispatcher of `shaders/attend.wgsl`: exact radius retrieval, edge encoding in the anchor
-//! frame and multi-head cross-attention with an online softmax, fused per anchor, for one
-//! segment block. Per-neighbour embeddings never leave workgroup memory.
+//! Dispatcher of the retrieval/attention kernels: exact radius retrieval, edge encoding in the
+//! anchor frame and multi-head cross-attention with an online softmax, fused per anchor, for one
+//! segment block. Two kernels compute it: `shaders/attend.wgsl` (tiles of neighbours in
+//! workgroup memory, one invocation per channel; every adapter) and `shaders/attend_lanes.wgsl`
+//! (one invocation per neighbour, the per-neighbour weights compiled into the code, one pipeline
+//! per segment block; software adapters with 8-wide subgroups, where it is several times faster).
 
 use bytemuck::{Pod, Zeroable};
 
 use super::context::GpuContext;
-use super::pipelines::{ATTEND, Kernel, Slot, TILE, TILE_ROWS, TILE_ROWS_SUBGROUP};
+use super::neighbour_code::{neighbour_code, splice};
+use super::pipelines::{
+    ATTEND, ATTEND_IO, ATTEND_LANES, Kernel, LANES, Slot, TILE, TILE_ROWS, TILE_ROWS_SUBGROUP,
+};
 use super::weights::{BlockAt, LinearAt, MlpAt, NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, NormAt};
-use crate::error::Result;
-use crate::model::{HIDDEN, ModelConfig};
+use crate::error::{Error, Result};
+use crate::model::{HIDDEN, ModelConfig, Weights};
 
 /// Heads the kernel's workgroup arrays have room for.
 pub const MAX_HEADS: usize = 8;
@@ -70,7 +76,84 @@ const SLOTS: [(u32, Slot); 10] = [
     (9, Slot::Read),
 ];
 
-pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {
+/// Which retrieval/attention kernel a backend runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AttendKind {
+    /// `Lanes` where the adapter is software with 8-wide subgroups, else `Tiled`.
+    Auto,
+    /// attend.wgsl, on every adapter.
+    Tiled,
+    /// attend_lanes.wgsl, where the adapter has subgroups exactly `LANES` wide.
+    Lanes,
+}
+
+/// The built kernel(s): one for every segment block, or one per block.
+pub enum AttendKernels {
+    Tiled(Kernel),
+    Lanes(Vec<Kernel>),
+}
+
+impl AttendKernels {
+    pub fn build(ctx: &GpuContext, weights: &Weights, kind: AttendKind) -> Result<Self> {
+        let lanes_fit = ctx.subgroup_size == Some(LANES);
+        let lanes = match kind {
+            AttendKind::Auto => lanes_fit && !ctx.adapter.is_hardware(),
+            AttendKind::Tiled => false,
+            AttendKind::Lanes if lanes_fit => true,
+            AttendKind::Lanes => {
+                return Err(Error::Device(format!(
+                    "the one-neighbour-per-invocation kernel needs subgroups of exactly {LANES}                      invocations; adapter {} has {:?}",
+                    ctx.adapter, ctx.subgroup_size
+                )));
+            }
+        };
+        if !lanes {
+            return tiled(ctx).map(Self::Tiled);
+        }
+        let heads = weights.config.num_heads;
+        weights
+            .blocks
+            .iter()
+            .map(|block| {
+                let code = neighbour_code(block, heads)?;
+                let body = splice(ATTEND_LANES, &code)?;
+                Kernel::new(
+                    ctx,
+                    "attend_lanes",
+                    &format!("{ATTEND_IO}\n{body}"),
+                    true,
+                    &SLOTS,
+                )
+            })
+            .collect::<Result<Vec<_>>>()
+            .map(Self::Lanes)
+    }
+
+    /// The kernel of segment block `segment`.
+    pub fn for_segment(&self, segment: usize) -> &Kernel {
+        match self {
+            Self::Tiled(k) => k,
+            Self::Lanes(ks) => &ks[segment.min(ks.len() - 1)],
+        }
+    }
+
+    /// Every distinct kernel (one bind group each).
+    pub fn all(&self) -> Vec<&Kernel> {
+        match self {
+            Self::Tiled(k) => vec![k],
+            Self::Lanes(ks) => ks.iter().collect(),
+        }
+    }
+
+    pub fn kind(&self) -> AttendKind {
+        match self {
+            Self::Tiled(_) => AttendKind::Tiled,
+            Self::Lanes(_) => AttendKind::Lanes,
+        }
+    }
+}
+
+fn tiled(ctx: &GpuContext) -> Result<Kernel> {
     // LayerNorm row sums by subgroup operations where a subgroup is exactly one row group of
     // the register tiles (8 invocations); elsewhere through workgroup memory.
     let rows = if ctx.subgroup_size == Some(8) {
@@ -81,7 +164,7 @@ pub fn kernel(ctx: &GpuContext) -> Result<Kernel> {
     Kernel::new(
         ctx,
         "attend",
-        &format!("{TILE}\n{rows}\n{ATTEND}"),
+        &format!("{TILE}\n{rows}\n{ATTEND_IO}\n{ATTEND}"),
         true,
         &SLOTS,
     )
@@ -119,15 +202,19 @@ pub fn params(
 /// One workgroup per (mode, active scene); the neighbour window of block `segment`.
 pub fn record(
     pass: &mut wgpu::ComputePass,
-    kernel: &Kernel,
-    group: &wgpu::BindGroup,
+    kernels: &AttendKernels,
+    groups: &[wgpu::BindGroup],
     params_at: u32,
     segment: usize,
     active: u32,
     modes: u32,
 ) {
-    pass.set_pipeline(&kernel.pipeline);
+    pass.set_pipeline(&kernels.for_segment(segment).pipeline);
     let window = (segment as u64 * NEIGHBOUR_STRIDE_BYTES) as u32;
-    pass.set_bind_group(0, group, &[params_at, window]);
+    pass.set_bind_group(
+        0,
+        &groups[segment.min(groups.len() - 1)],
+        &[params_at, window],
+    );
     pass.dispatch_workgroups(modes, active, 1);
 }

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
 use super::adapter::AdapterRequirement;
+use super::attend::AttendKind;
 use super::buffers::{ANCHOR_BYTES, BatchBuffers, BatchShape, LANE_BYTES, SCENE_BYTES};
 use super::context::{GpuContext, Requirements};
 use super::groups::BindGroups;
@@ -34,7 +35,7 @@ pub struct DispatchStats {
 pub(super) struct Kernels {
     pub(super) start: Kernel,
     pub(super) anchors: Kernel,
-    pub(super) attend: Kernel,
+    pub(super) attend: attend::AttendKernels,
     pub(super) update: Kernel,
     pub(super) head: Kernel,
 }
@@ -69,7 +70,16 @@ fn requirements(subgroups: bool) -> Requirements {
 impl GpuBackend {
     /// A backend on the adapter `requirement` prefers.
     pub fn new(weights: Arc<Weights>, requirement: AdapterRequirement) -> Result<Self> {
-        Self::build(weights, requirement, true)
+        Self::build(weights, requirement, true, AttendKind::Auto)
+    }
+
+    /// `new` with the retrieval/attention kernel `kind` (to compare the kernels on one adapter).
+    pub fn with_attend(
+        weights: Arc<Weights>,
+        requirement: AdapterRequirement,
+        kind: AttendKind,
+    ) -> Result<Self> {
+        Self::build(weights, requirement, true, kind)
     }
 
     /// `new` with the kernels every adapter runs, never subgroup operations (to compare the
@@ -78,13 +88,14 @@ impl GpuBackend {
         weights: Arc<Weights>,
         requirement: AdapterRequirement,
     ) -> Result<Self> {
-        Self::build(weights, requirement, false)
+        Self::build(weights, requirement, false, AttendKind::Tiled)
     }
 
     fn build(
         weights: Arc<Weights>,
         requirement: AdapterRequirement,
         subgroups: bool,
+        kind: AttendKind,
     ) -> Result<Self> {
         let config = weights.config.clone();
         if config.num_heads > attend::MAX_HEADS || HIDDEN % config.num_heads != 0 {
@@ -107,7 +118,7 @@ impl GpuBackend {
         let kernels = Kernels {
             start: start::kernel(&ctx)?,
             anchors: anchors::kernel(&ctx)?,
-            attend: attend::kernel(&ctx)?,
+            attend: attend::AttendKernels::build(&ctx, &weights, kind)?,
             update: update::kernel(&ctx)?,
             head: head::kernel(&ctx)?,
         };
@@ -153,6 +164,11 @@ impl GpuBackend {
 
     pub fn adapter(&self) -> &super::AdapterSummary {
         &self.ctx.adapter
+    }
+
+    /// The retrieval/attention kernel this backend runs (`Tiled` or `Lanes`).
+    pub fn attend_kind(&self) -> AttendKind {
+        self.kernels.attend.kind()
     }
 
     /// Scenes per chunk the adapter's limits allow for batches shaped like `batch`, ignoring

@@ -10,7 +10,8 @@ pub struct BindGroups {
     pub generation: u64,
     pub start: wgpu::BindGroup,
     pub anchors: wgpu::BindGroup,
-    pub attend: wgpu::BindGroup,
+    /// One per attend kernel (`AttendKernels::all`).
+    pub attend: Vec<wgpu::BindGroup>,
     pub update: wgpu::BindGroup,
     pub head: wgpu::BindGroup,
 }
@@ -48,21 +49,28 @@ impl BindGroups {
                     b.anchors.buffer(),
                 ],
             ),
-            attend: k.attend.bind(
-                ctx,
-                &[
-                    params,
-                    main,
-                    neighbour,
-                    b.lanes.buffer(),
-                    b.scenes.buffer(),
-                    b.anchors.buffer(),
-                    b.x.buffer(),
-                    b.attended.buffer(),
-                    b.edges.buffer(),
-                    main,
-                ],
-            ),
+            attend: k
+                .attend
+                .all()
+                .into_iter()
+                .map(|kernel| {
+                    kernel.bind(
+                        ctx,
+                        &[
+                            params,
+                            main,
+                            neighbour,
+                            b.lanes.buffer(),
+                            b.scenes.buffer(),
+                            b.anchors.buffer(),
+                            b.x.buffer(),
+                            b.attended.buffer(),
+                            b.edges.buffer(),
+                            main,
+                        ],
+                    )
+                })
+                .collect(),
             update: k.update.bind(
                 ctx,
                 &[

@@ -12,6 +12,7 @@ pub mod buffers;
 pub mod context;
 mod groups;
 mod head;
+mod neighbour_code;
 pub mod pipelines;
 mod start;
 mod update;
@@ -19,4 +20,5 @@ mod upload;
 pub mod weights;
 
 pub use adapter::{AdapterRequirement, AdapterSummary};
+pub use attend::AttendKind;
 pub use backend::{DispatchStats, GpuBackend};

@@ -9,6 +9,9 @@ use crate::model::HIDDEN;
 /// Invocations per workgroup of the per-channel kernels (`CHANNELS` in WGSL): one per hidden
 /// channel, and in `attend.wgsl` also the neighbours encoded per tile.
 pub const CHANNELS: u32 = HIDDEN as u32;
+/// Invocations per workgroup of `attend_lanes.wgsl` (`LANES` in WGSL): one neighbour each, one
+/// subgroup per workgroup.
+pub const LANES: u32 = 8;
 /// Invocations per workgroup of the element-wise kernels (`ELEMENTS` in WGSL).
 pub const ELEMENTS: u32 = 64;
 
@@ -20,6 +23,8 @@ const COMMON: &str = include_str!("../../shaders/common.wgsl");
 pub const START: &str = include_str!("../../shaders/start.wgsl");
 pub const ANCHORS: &str = include_str!("../../shaders/anchors.wgsl");
 pub const ATTEND: &str = include_str!("../../shaders/attend.wgsl");
+pub const ATTEND_IO: &str = include_str!("../../shaders/attend_io.wgsl");
+pub const ATTEND_LANES: &str = include_str!("../../shaders/attend_lanes.wgsl");
 pub const TILE: &str = include_str!("../../shaders/tile.wgsl");
 pub const TILE_ROWS: &str = include_str!("../../shaders/tile_rows.wgsl");
 pub const TILE_ROWS_SUBGROUP: &str = include_str!("../../shaders/tile_rows_subgroup.wgsl");
@@ -91,6 +96,7 @@ impl Kernel {
         let constants: &[(&str, f64)] = &[
             ("CHANNELS", f64::from(CHANNELS)),
             ("ELEMENTS", f64::from(ELEMENTS)),
+            ("LANES", f64::from(LANES)),
         ];
         let used: Vec<(&str, f64)> = constants
             .iter()
