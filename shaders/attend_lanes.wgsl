@@ -7,7 +7,8 @@
 //      kq_h = W_k_h^T q_h / sqrt(d) and base = u_2 + second-layer biases, as attend.wgsl, with
 //      the row sums of its LayerNorms taken by subgroup sums.
 //   2. Retrieval: lane points tested LANES at a time (strict |p - a| < radius, the reference's
-//      rounding), hits compacted in order into a queue by a subgroup prefix sum; exact count.
+//      rounding), hits compacted in order into a queue held in registers, from one subgroup
+//      ballot per step; exact count.
 //   3. Each invocation encodes one queued neighbour with code whose weights are literals
 //      (generated per segment block by src/gpu/neighbour_code.rs and spliced in at the
 //      `// @` marker lines) and folds it into its own online softmax; no workgroup memory and
@@ -22,8 +23,6 @@ override LANES: u32 = 8u;
 var<workgroup> folded_key: array<vec4<f32>, 128>;   // [MAX_HEADS][H / 4]
 var<workgroup> base: array<vec4<f32>, 16>;          // per-anchor part of every z_j
 var<workgroup> nbar: array<vec4<f32>, 128>;         // [MAX_HEADS][H / 4]
-var<workgroup> queue: array<u32, 16>;               // 2 x LANES lane-point indices
-var<workgroup> count_now: u32;
 
 // The LayerNorm of the H channels held LANES apart by the invocations (`v[t]` is channel
 // lid + LANES t), staged as element c of `staged`.
@@ -113,7 +112,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     // Generated (src/gpu/neighbour_code.rs): kq{a}, base{i} and the running sums.
     // @before
 
+    // The queue of hits not yet encoded lives in registers: entry l in invocation l's
+    // `queue_lo`, entry LANES + l in its `queue_hi`. No barrier inside the loop (a barrier
+    // would make every running value a saved coroutine value on a software adapter).
     let range = scenes[scene].lanes;
+    var queue_lo = 0u;
+    var queue_hi = 0u;
     var queued = 0u;
     var next = range.x;
     var total = 0u;
@@ -130,41 +134,43 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
                     hit = 1u;
                 }
             }
-            let before = subgroupExclusiveAdd(hit);
-            if (hit == 1u) {
-                queue[queued + before] = index;
+            // The hits of this step in lane order; invocation l takes the hit that lands at
+            // queue entry l (or LANES + l): the (l - queued)-th set bit.
+            let mask = subgroupBallot(hit == 1u).x;
+            let found = countOneBits(mask);
+            let want = (lid + LANES - queued) % LANES;
+            var rest = mask;
+            for (var skip = 0u; skip < want; skip = skip + 1u) {
+                rest &= rest - 1u;
             }
-            let found = subgroupAdd(hit);
-            if (lid == 0u) {
-                count_now = found;
+            if (rest != 0u) {
+                let taken = next + countTrailingZeros(rest);
+                if (lid >= queued) {
+                    queue_lo = taken;
+                } else if (lid + LANES < queued + found) {
+                    queue_hi = taken;
+                }
             }
-            let uniform_found = workgroupUniformLoad(&count_now);
-            queued += uniform_found;
-            total += uniform_found;
+            queued += found;
+            total += found;
             next += LANES;
         }
         if (queued == 0u) {
             break;
         }
         let tile = min(queued, LANES);
-        workgroupBarrier();
 
         // 3. One neighbour per invocation, folded into this invocation's softmax.
         let live = lid < tile;
-        let lane = lanes[queue[min(lid, tile - 1u)]];
+        let lane = lanes[select(subgroupShuffle(queue_lo, 0u), queue_lo, live)];
         let f0 = rotate_into(lane.vector, a.heading);
         let f1 = rotate_into(lane.position - a.position, a.heading);
         let flags = lane.flags;
         // Generated: encode the neighbour, fold it into this invocation's sums.
         // @step
 
-        workgroupBarrier();
-        let rest = queued - tile;
-        if (lid < rest) {
-            queue[lid] = queue[LANES + lid];
-        }
-        workgroupBarrier();
-        queued = rest;
+        queue_lo = queue_hi;
+        queued -= tile;
     }
 
     // 4. Merge and epilogue: m = W_v_h nbar_h + b_v_h.

@@ -151,3 +151,39 @@ fn kernels_without_subgroups_match_the_cpu() {
         assert_outputs_match(&format!("{case} without subgroups"), &got, &want);
     }
 }
+
+/// Both retrieval/attention kernels on the same adapter: the tiled one (what hardware GPUs run)
+/// and the one-neighbour-per-invocation one with the weights compiled in (what software
+/// adapters with 8-wide subgroups run), each against the CPU reference.
+#[test]
+fn both_attention_kernels_match_the_cpu() {
+    use smartrefine::gpu::{AdapterRequirement, AttendKind, GpuBackend};
+    let weights = weights("argo1");
+    let Some(auto) = gpu_backend(&weights) else {
+        return;
+    };
+    if auto.adapter().device_type == wgpu::DeviceType::Cpu {
+        // Where a software adapter offers 8-wide subgroups its default is the lanes kernel.
+        let lanes =
+            GpuBackend::with_attend(weights.clone(), AdapterRequirement::Any, AttendKind::Lanes);
+        assert_eq!(
+            lanes.is_ok(),
+            auto.attend_kind() == AttendKind::Lanes,
+            "a software adapter that can run the lanes kernel uses it by default"
+        );
+    }
+    let batch = scenes("argo1");
+    let policy = Policy::fixed(weights.config.iterations);
+    let mut cpu = CpuBackend::new(weights.clone());
+    let want = refine(&mut cpu, &weights.config, &batch, &policy).unwrap();
+    for kind in [AttendKind::Tiled, AttendKind::Lanes] {
+        let Ok(mut gpu) = GpuBackend::with_attend(weights.clone(), AdapterRequirement::Any, kind)
+        else {
+            eprintln!("{kind:?} kernel unavailable on this adapter");
+            continue;
+        };
+        assert_eq!(gpu.attend_kind(), kind);
+        let got = refine(&mut gpu, &weights.config, &batch, &policy).unwrap();
+        assert_outputs_match(&format!("argo1 {kind:?} kernel"), &got, &want);
+    }
+}

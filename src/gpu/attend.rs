@@ -79,7 +79,8 @@ const SLOTS: [(u32, Slot); 10] = [
 /// Which retrieval/attention kernel a backend runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AttendKind {
-    /// `Lanes` where the adapter is software with 8-wide subgroups, else `Tiled`.
+    /// `Lanes` where the adapter runs on the CPU (a software adapter) with 8-wide subgroups,
+    /// else `Tiled`.
     Auto,
     /// attend.wgsl, on every adapter.
     Tiled,
@@ -97,7 +98,7 @@ impl AttendKernels {
     pub fn build(ctx: &GpuContext, weights: &Weights, kind: AttendKind) -> Result<Self> {
         let lanes_fit = ctx.subgroup_size == Some(LANES);
         let lanes = match kind {
-            AttendKind::Auto => lanes_fit && !ctx.adapter.is_hardware(),
+            AttendKind::Auto => lanes_fit && ctx.adapter.device_type == wgpu::DeviceType::Cpu,
             AttendKind::Tiled => false,
             AttendKind::Lanes if lanes_fit => true,
             AttendKind::Lanes => {
