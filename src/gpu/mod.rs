@@ -2,7 +2,8 @@
 //! each with its dispatcher here, and a `Backend` that runs only the scenes still refining.
 //! Layers: `adapter` (finding and choosing adapters), `context` (device and limits), `buffers`
 //! (grow-only device buffers), `weights` (parameter layout), `pipelines` (sources, workgroup
-//! sizes, layouts), one dispatcher per kernel, `backend` (the scheduler's side).
+//! sizes, layouts), one dispatcher per kernel, `neighbour_code` (the per-neighbour code specialised
+//! to a segment block's weights, for software adapters), `backend` (the scheduler's side).
 
 pub mod adapter;
 mod anchors;

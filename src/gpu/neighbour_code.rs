@@ -151,6 +151,7 @@ fn table_quad(table: &[f32], r: usize, o4: usize, what: &str) -> Result<String> 
 /// The code specialised to one segment block, in three parts that attend_lanes.wgsl's `main`
 /// takes at its marker lines, so that every running value is a plain local (a register or a
 /// spill slot), never an array or a pointer the compiler might keep in memory.
+#[derive(Debug)]
 pub struct NeighbourCode {
     /// Before the neighbour loop: the anchor's folded keys `kq{a}` and base `base{i}` read into
     /// values, the running sums `fmax{h}`, `fsum{h}`, `acc{a}` declared.
@@ -345,5 +346,44 @@ mod tests {
                 .to_string()
                 .contains("lin")
         );
+    }
+
+    #[test]
+    fn splice_fills_every_marker_and_names_a_missing_one() {
+        let code = NeighbourCode {
+            before: "B\n".into(),
+            step: "S\n".into(),
+            merge: "M\n".into(),
+        };
+        let out = splice("a\n  // @before\nb\n    // @step\n// @merge\nc", &code).unwrap();
+        assert_eq!(out, "a\nB\nb\nS\nM\nc\n");
+        let err = splice("a\n// @before\n// @merge\n", &code).unwrap_err();
+        assert!(err.to_string().contains("@step"), "{err}");
+    }
+
+    #[test]
+    fn code_has_one_multiply_add_per_weight_and_rejects_a_bad_shape() {
+        let weights = crate::model::Weights::zeros(crate::model::ModelConfig {
+            embed_dim: 128,
+            segments: 2,
+            future_steps: 30,
+            iterations: 5,
+            num_heads: 8,
+            r_lo: 2.0,
+            r_hi: 10.0,
+            radius_decay: 0.8,
+            num_modes: None,
+        });
+        let code = neighbour_code(&weights.blocks[0], 8).unwrap();
+        // Three 64 x 64 products as vec4 multiply-adds, plus the two 2-input layers.
+        let products = code.step.matches("fma(vec4<f32>(h0").count()
+            + code.step.matches("fma(vec4<f32>(h1").count()
+            + code.step.matches("fma(vec4<f32>(zr").count();
+        assert_eq!(products, 3 * 64 * 16);
+        assert_eq!(code.before.matches("let kq").count(), 8 * 16);
+        let mut bad = weights.blocks[0].clone();
+        bad.aggr_linear.inputs = 32;
+        let err = neighbour_code(&bad, 8).unwrap_err();
+        assert!(err.to_string().contains("aggr_embed.2"), "{err}");
     }
 }
