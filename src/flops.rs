@@ -79,17 +79,7 @@ mod tests {
 
     #[test]
     fn per_neighbour_count_is_the_sum_of_its_layers() {
-        let config = ModelConfig {
-            embed_dim: 128,
-            segments: 2,
-            future_steps: 30,
-            iterations: 5,
-            num_heads: 8,
-            r_lo: 2.0,
-            r_hi: 10.0,
-            radius_decay: 0.8,
-            num_modes: None,
-        };
+        let config = ModelConfig::for_tests(30, 2);
         let m = MultiplyAdds::of(&config);
         assert_eq!(m.per_neighbour, 3 * 4224 + 4096 + 8192 + 128);
         assert_eq!(m.per_anchor, 4096 + 16384 + 32768 + 2 * (4096 + 64 * 30));

@@ -363,17 +363,7 @@ mod tests {
 
     #[test]
     fn code_has_one_multiply_add_per_weight_and_rejects_a_bad_shape() {
-        let weights = crate::model::Weights::zeros(crate::model::ModelConfig {
-            embed_dim: 128,
-            segments: 2,
-            future_steps: 30,
-            iterations: 5,
-            num_heads: 8,
-            r_lo: 2.0,
-            r_hi: 10.0,
-            radius_decay: 0.8,
-            num_modes: None,
-        });
+        let weights = crate::model::Weights::zeros(crate::model::ModelConfig::for_tests(30, 2));
         let code = neighbour_code(&weights.blocks[0], 8).unwrap();
         // Three 64 x 64 products as vec4 multiply-adds, plus the two 2-input layers.
         let products = code.step.matches("fma(vec4<f32>(h0").count()

@@ -65,11 +65,11 @@ impl ModelConfig {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn config(future_steps: usize, segments: usize) -> ModelConfig {
-        ModelConfig {
+impl ModelConfig {
+    /// The Argoverse 1 configuration (D = 128, 8 heads, 5 iterations, radii 2-10 m) with
+    /// `future_steps` and `segments` chosen by a unit test.
+    pub(crate) fn for_tests(future_steps: usize, segments: usize) -> Self {
+        Self {
             embed_dim: 128,
             segments,
             future_steps,
@@ -80,6 +80,15 @@ mod tests {
             radius_decay: 0.8,
             num_modes: None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(future_steps: usize, segments: usize) -> ModelConfig {
+        ModelConfig::for_tests(future_steps, segments)
     }
 
     #[test]

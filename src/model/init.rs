@@ -107,17 +107,7 @@ mod tests {
     use super::*;
 
     fn config() -> ModelConfig {
-        ModelConfig {
-            embed_dim: 128,
-            segments: 2,
-            future_steps: 30,
-            iterations: 5,
-            num_heads: 8,
-            r_lo: 2.0,
-            r_hi: 10.0,
-            radius_decay: 0.8,
-            num_modes: None,
-        }
+        ModelConfig::for_tests(30, 2)
     }
 
     #[test]
