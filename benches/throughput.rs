@@ -1,8 +1,10 @@
 //! `cargo bench`: the engine's stages and its whole pass on the official `bench32` fixture
 //! (32 scenes, ~5,300 neighbours per scene over five iterations), for every compute path this
 //! machine has: retrieval alone, step 0 (compress and score), one refinement iteration, and the
-//! whole five-iteration pass. Every timed region ends when the backend has returned its results
-//! (for the GPU, after the read-back). `cargo bench -- --test` runs each once (CI's smoke run).
+//! whole five-iteration pass; and retrieval against the size of the map (1,000 to 100,000 lane
+//! points at one density), by the spatial index and by the linear scan. Every timed region ends
+//! when the backend has returned its results (for the GPU, after the read-back).
+//! `cargo bench -- --test` runs each once (CI's smoke run).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -10,7 +12,8 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use smartrefine::cpu::CpuBackend;
-use smartrefine::cpu::geometry::{anchor, neighbours, path_length, to_scene_frame};
+use smartrefine::geometry::{LaneIndex, anchor, neighbours, neighbours_into, path_length, to_scene_frame};
+use smartrefine::rng::StableRng;
 use smartrefine::fused::FusedCpuBackend;
 use smartrefine::gpu::{AdapterRequirement, GpuBackend};
 use smartrefine::model::Weights;
@@ -104,5 +107,45 @@ fn stages(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, retrieval, stages);
+/// One anchor's retrieval on maps of growing size at a fixed density (one lane point per 4 m2,
+/// about bench32's maps near the agent), radius 10 m (the model's largest): the index's time per
+/// anchor should not grow with the map, the linear scan's does.
+fn retrieval_by_map_size(c: &mut Criterion) {
+    let mut group = c.benchmark_group("retrieval/map size");
+    for points in [1_000usize, 10_000, 100_000] {
+        let side = (points as f64 * 4.0).sqrt();
+        let mut rng = StableRng::new(5, points as u64);
+        let map: Vec<[f32; 2]> = (0..points)
+            .map(|_| [rng.uniform(0.0, side) as f32, rng.uniform(0.0, side) as f32])
+            .collect();
+        let anchors: Vec<[f32; 2]> = (0..256)
+            .map(|_| [rng.uniform(0.0, side) as f32, rng.uniform(0.0, side) as f32])
+            .collect();
+        let index = LaneIndex::new(&map, 10.0);
+        let mut out = Vec::new();
+        group.bench_function(format!("index, {points} points, 256 anchors"), |b| {
+            b.iter(|| {
+                let mut found = 0;
+                for &a in &anchors {
+                    index.neighbours_into(&map, a, 10.0, 0, &mut out);
+                    found += out.len();
+                }
+                found
+            })
+        });
+        group.bench_function(format!("linear scan, {points} points, 256 anchors"), |b| {
+            b.iter(|| {
+                let mut found = 0;
+                for &a in &anchors {
+                    neighbours_into(&map, a, 10.0, 0, &mut out);
+                    found += out.len();
+                }
+                found
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, retrieval, stages, retrieval_by_map_size);
 criterion_main!(benches);

@@ -6,7 +6,7 @@ use std::str::FromStr;
 use std::sync::Arc;
 
 use crate::cpu::CpuBackend;
-use crate::error::{Error, Result};
+use crate::error::{Error, ParseError, Result};
 use crate::fused::FusedCpuBackend;
 #[cfg(feature = "gpu")]
 use crate::gpu::{AdapterRequirement, GpuBackend, adapter};
@@ -14,30 +14,37 @@ use crate::model::{ModelConfig, Weights};
 use crate::scene::{RefineOutput, SceneBatch};
 use crate::schedule::{Backend, Policy, refine};
 
-/// Which compute path to use.
+/// Which compute path refines. Every path computes the official model; they differ in speed
+/// and in where they run. Parse one from its name (`"cpu"`, `"reference"`, `"gpu"`, `"auto"`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
 pub enum Device {
-    /// The fused, multi-threaded CPU path.
+    /// The fast CPU path (`fused`): f32, blocked weights, SIMD chosen at run time, one thread
+    /// per core. What to use on a CPU.
     Cpu,
-    /// The readable CPU reference path (f64 activations).
+    /// The readable CPU reference (`cpu`): f64 activations, one function per step of the model
+    /// as `docs/model.md` writes it; the twin every other path is checked against. Slow.
     Reference,
+    /// The WGSL kernels on a wgpu adapter (a GPU, or a software adapter such as lavapipe).
     Gpu,
-    /// A hardware GPU (discrete or integrated) when there is one, else the CPU path.
+    /// A hardware GPU (discrete or integrated) when there is one, else the fast CPU path.
     #[default]
     Auto,
 }
 
 impl FromStr for Device {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = ParseError;
+    fn from_str(s: &str) -> Result<Self, ParseError> {
         match s {
             "cpu" => Ok(Self::Cpu),
             "reference" => Ok(Self::Reference),
             "gpu" => Ok(Self::Gpu),
             "auto" => Ok(Self::Auto),
-            _ => Err(format!(
-                "unknown device `{s}` (expected cpu, reference, gpu or auto)"
-            )),
+            _ => Err(ParseError {
+                what: "device",
+                got: s.to_string(),
+                expected: "cpu, reference, gpu or auto",
+            }),
         }
     }
 }
@@ -53,34 +60,139 @@ impl fmt::Display for Device {
     }
 }
 
-/// Weights bound to a backend.
+/// Weights bound to a compute path: build one with [`Engine::new`] or [`Engine::builder`],
+/// then [`Engine::refine`] scene batches.
 pub struct Engine {
     weights: Arc<Weights>,
     backend: Box<dyn Backend>,
     /// Why `auto` fell back to the CPU although a hardware adapter exists.
     fallback: Option<String>,
+    /// The engine's own worker threads (`EngineBuilder::threads`); the global pool otherwise.
+    pool: Option<Arc<rayon::ThreadPool>>,
 }
 
-impl Engine {
-    /// An engine on the requested device.
-    pub fn new(weights: Weights, device: Device) -> Result<Self> {
+impl fmt::Debug for Engine {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Engine")
+            .field("device", &self.describe())
+            .field("config", &self.weights.config)
+            .field("threads", &self.pool.as_ref().map(|p| p.current_num_threads()))
+            .finish()
+    }
+}
+
+/// How to build an [`Engine`]: the device and, where they matter, the threads and the GPU
+/// adapter's limits and subgroup use.
+#[derive(Debug, Clone)]
+pub struct EngineBuilder {
+    device: Device,
+    threads: Option<usize>,
+    #[cfg_attr(not(feature = "gpu"), allow(dead_code))]
+    subgroups: bool,
+    #[cfg(feature = "gpu")]
+    limits: Option<wgpu::Limits>,
+}
+
+impl EngineBuilder {
+    /// The compute path (default [`Device::Auto`]).
+    pub fn device(mut self, device: Device) -> Self {
+        self.device = device;
+        self
+    }
+
+    /// Worker threads for the CPU paths (default: the global pool, one per core).
+    pub fn threads(mut self, threads: usize) -> Self {
+        self.threads = Some(threads);
+        self
+    }
+
+    /// Whether GPU kernels may use subgroup operations where the adapter has them (default
+    /// true); false runs the kernels every adapter runs.
+    pub fn subgroups(mut self, subgroups: bool) -> Self {
+        self.subgroups = subgroups;
+        self
+    }
+
+    /// Opens the GPU with no limit better than `limits` (`wgpu::Limits::default()` is WebGPU's
+    /// guarantee): the kernels that fit, or an error naming the limit.
+    #[cfg(feature = "gpu")]
+    pub fn adapter_limits(mut self, limits: wgpu::Limits) -> Self {
+        self.limits = Some(limits);
+        self
+    }
+
+    /// The engine with `weights`.
+    pub fn build(self, weights: Weights) -> Result<Engine> {
         let weights = Arc::new(weights);
+        let pool = match self.threads {
+            None => None,
+            Some(0) => return Err(Error::Input("threads must be at least 1".into())),
+            Some(n) => Some(Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .map_err(|e| Error::Device(format!("cannot start {n} worker threads: {e}")))?,
+            )),
+        };
         let mut fallback = None;
-        let backend: Box<dyn Backend> = match device {
+        let backend: Box<dyn Backend> = match self.device {
             Device::Cpu => Box::new(FusedCpuBackend::new(weights.clone())),
             Device::Reference => Box::new(CpuBackend::new(weights.clone())),
-            Device::Gpu => gpu_backend(&weights)?,
+            Device::Gpu => self.gpu_backend(&weights)?,
             Device::Auto => {
                 let (backend, why) = auto_backend(&weights);
                 fallback = why;
                 backend
             }
         };
-        Ok(Self {
+        Ok(Engine {
             weights,
             backend,
             fallback,
+            pool,
         })
+    }
+
+    #[cfg(feature = "gpu")]
+    fn gpu_backend(&self, weights: &Arc<Weights>) -> Result<Box<dyn Backend>> {
+        let any = AdapterRequirement::Any;
+        let backend = match (&self.limits, self.subgroups) {
+            (None, true) => GpuBackend::new(weights.clone(), any)?,
+            (Some(limits), true) => GpuBackend::with_limits(weights.clone(), any, limits)?,
+            (None, false) => GpuBackend::without_subgroups(weights.clone(), any)?,
+            (Some(_), false) => {
+                return Err(Error::Input(
+                    "adapter limits and kernels without subgroups cannot be asked together yet"
+                        .into(),
+                ));
+            }
+        };
+        Ok(Box::new(backend))
+    }
+
+    #[cfg(not(feature = "gpu"))]
+    fn gpu_backend(&self, _weights: &Arc<Weights>) -> Result<Box<dyn Backend>> {
+        Err(Error::Device(
+            "this build of the engine has no GPU path (the `gpu` feature is off)".into(),
+        ))
+    }
+}
+
+impl Engine {
+    /// An engine on the requested device (the builder's defaults otherwise).
+    pub fn new(weights: Weights, device: Device) -> Result<Self> {
+        Self::builder().device(device).build(weights)
+    }
+
+    /// A builder: `Engine::builder().device(Device::Cpu).threads(2).build(weights)`.
+    pub fn builder() -> EngineBuilder {
+        EngineBuilder {
+            device: Device::Auto,
+            threads: None,
+            subgroups: true,
+            #[cfg(feature = "gpu")]
+            limits: None,
+        }
     }
 
     /// An engine on a backend the caller built.
@@ -89,13 +201,16 @@ impl Engine {
             weights,
             backend,
             fallback: None,
+            pool: None,
         }
     }
 
+    /// The model the weights define.
     pub fn config(&self) -> &ModelConfig {
         &self.weights.config
     }
 
+    /// The weights the engine refines with.
     pub fn weights(&self) -> &Arc<Weights> {
         &self.weights
     }
@@ -109,12 +224,14 @@ impl Engine {
         }
     }
 
-    /// Refines `batch` under `policy`.
+    /// Refines every agent of `batch` under `policy`. A batch that breaks the schema (or does
+    /// not fit the weights) is an [`Error::Tensor`] naming the tensor; nothing is computed.
     pub fn refine(&mut self, batch: &SceneBatch, policy: &Policy) -> Result<RefineOutput> {
-        batch
-            .check_model(self.config())
-            .map_err(|p| Error::Input(format!("scene batch: {p}")))?;
-        refine(self.backend.as_mut(), &self.weights.config, batch, policy)
+        let (backend, config) = (self.backend.as_mut(), &self.weights.config);
+        match &self.pool {
+            None => refine(backend, config, batch, policy),
+            Some(pool) => pool.install(|| refine(backend, config, batch, policy)),
+        }
     }
 }
 
@@ -132,21 +249,6 @@ pub fn adapters() -> Vec<String> {
     #[cfg(not(feature = "gpu"))]
     let found = Vec::new();
     found
-}
-
-#[cfg(feature = "gpu")]
-fn gpu_backend(weights: &Arc<Weights>) -> Result<Box<dyn Backend>> {
-    Ok(Box::new(GpuBackend::new(
-        weights.clone(),
-        AdapterRequirement::Any,
-    )?))
-}
-
-#[cfg(not(feature = "gpu"))]
-fn gpu_backend(_weights: &Arc<Weights>) -> Result<Box<dyn Backend>> {
-    Err(Error::Device(
-        "this build of the engine has no GPU path (the `gpu` feature is off)".into(),
-    ))
 }
 
 /// A hardware GPU when one exists and opens; the fused CPU path otherwise, with why when a

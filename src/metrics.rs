@@ -121,7 +121,7 @@ pub fn probabilities(batch: &SceneBatch, pi: Option<&[f32]>) -> Vec<f32> {
                 })
             })
             .collect(),
-        (None, None) => vec![1.0 / k as f32; batch.scenes() * k],
+        (None, None) => vec![1.0 / k as f32; batch.agents() * k],
     }
 }
 
@@ -151,8 +151,8 @@ impl MetricsSum {
             ));
         }
         let per = batch.modes * batch.steps * 2;
-        if traj.len() != batch.scenes() * per
-            || pi.is_some_and(|p| p.len() != batch.scenes() * batch.modes)
+        if traj.len() != batch.agents() * per
+            || pi.is_some_and(|p| p.len() != batch.agents() * batch.modes)
         {
             return Err(Error::Input(
                 "predictions and scene batch disagree in S, K or T".into(),
@@ -160,7 +160,7 @@ impl MetricsSum {
         }
         let prob = probabilities(batch, pi);
         let m = &mut self.sums;
-        for s in 0..batch.scenes() {
+        for s in 0..batch.agents() {
             let Some(e) = scene_errors(
                 batch,
                 s,
@@ -186,7 +186,7 @@ impl MetricsSum {
         let Some(gt) = batch.gt.as_ref() else {
             return;
         };
-        for s in 0..batch.scenes() {
+        for s in 0..batch.agents() {
             let valid = |i: usize| batch.gt_valid.as_ref().is_none_or(|v| v[s * t + i] == 1);
             let traj = &gt[s * t * 2..(s + 1) * t * 2];
             let terms: Vec<f64> = (0..t.saturating_sub(1))

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use common::*;
 use gpu_common::*;
 use smartrefine::cpu::CpuBackend;
-use smartrefine::cpu::geometry::{anchor, distance, path_length, to_scene_frame};
+use smartrefine::geometry::{anchor, distance, path_length, to_scene_frame};
 use smartrefine::model::Weights;
 use smartrefine::rng::StableRng;
 use smartrefine::scene::SceneBatch;

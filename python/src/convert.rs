@@ -9,7 +9,7 @@ use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
 use smartrefine::scene::{
-    RefineOutput, SCENE_IDS_KEY, SceneBatch, batch_from_tensors, ids_to_json,
+    Column, RefineOutput, SCENE_IDS_KEY, SceneBatch, batch_from_tensors, ids_to_json,
 };
 
 use crate::arrays::{ArraySource, to_numpy};
@@ -94,59 +94,20 @@ pub fn output_from_py(value: &Bound<'_, PyAny>) -> PyResult<RefineOutput> {
     RefineOutput::from_tensors(&source).map_err(file_to_py)
 }
 
-/// The scenes dict of `batch` (its vectors become the arrays' memory).
+/// The scenes dict of `batch`: every schema tensor it has, under its schema name.
 pub fn batch_to_py(py: Python<'_>, batch: SceneBatch) -> PyResult<Bound<'_, PyDict>> {
-    let (s, k, t, d, l) = (
-        batch.scenes(),
-        batch.modes,
-        batch.steps,
-        batch.embed_dim,
-        batch.lanes.len(),
-    );
-    let history_steps = batch.history_steps();
-    let ids = batch.ids.as_deref().map(ids_to_json);
     let dict = PyDict::new(py);
-    let pairs = |v: Vec<[f32; 2]>| v.into_iter().flatten().collect::<Vec<f32>>();
-    dict.set_item("traj", to_numpy(py, batch.traj, &[s, k, t, 2])?)?;
-    dict.set_item("embed", to_numpy(py, batch.embed, &[s, k, d])?)?;
-    dict.set_item(
-        "agent_origin",
-        to_numpy(py, pairs(batch.agent_origin), &[s, 2])?,
-    )?;
-    dict.set_item("agent_heading", to_numpy(py, batch.agent_heading, &[s])?)?;
-    let lanes = batch.lanes;
-    dict.set_item(
-        "lane_positions",
-        to_numpy(py, pairs(lanes.positions), &[l, 2])?,
-    )?;
-    dict.set_item("lane_vectors", to_numpy(py, pairs(lanes.vectors), &[l, 2])?)?;
-    dict.set_item(
-        "lane_is_intersection",
-        to_numpy(py, lanes.is_intersection, &[l])?,
-    )?;
-    dict.set_item(
-        "lane_turn_direction",
-        to_numpy(py, lanes.turn_direction, &[l])?,
-    )?;
-    dict.set_item(
-        "lane_traffic_control",
-        to_numpy(py, lanes.traffic_control, &[l])?,
-    )?;
-    let offsets: Vec<i64> = batch.lane_offsets.iter().map(|&o| o as i64).collect();
-    dict.set_item("lane_offsets", to_numpy(py, offsets, &[s + 1])?)?;
-    if let Some(gt) = batch.gt {
-        dict.set_item("gt", to_numpy(py, gt, &[s, t, 2])?)?;
+    for (spec, shape, column) in batch.columns() {
+        let array = match column {
+            Column::F32(v) => to_numpy(py, v.to_vec(), &shape)?,
+            Column::U8(v) => to_numpy(py, v.to_vec(), &shape)?,
+            Column::Offsets(v) => {
+                to_numpy(py, v.iter().map(|&o| o as i64).collect::<Vec<i64>>(), &shape)?
+            }
+        };
+        dict.set_item(spec.name, array)?;
     }
-    if let Some(valid) = batch.gt_valid {
-        dict.set_item("gt_valid", to_numpy(py, valid, &[s, t])?)?;
-    }
-    if let Some(prob) = batch.prob {
-        dict.set_item("prob", to_numpy(py, prob, &[s, k])?)?;
-    }
-    if let (Some(history), Some(h)) = (batch.history, history_steps) {
-        dict.set_item("history", to_numpy(py, history, &[s, h, 2])?)?;
-    }
-    if let Some(ids) = ids {
+    if let Some(ids) = batch.ids.as_deref().map(ids_to_json) {
         let json = py.import("json")?;
         dict.set_item(SCENE_IDS_KEY, json.call_method1("loads", (ids,))?)?;
     }

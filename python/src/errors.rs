@@ -25,9 +25,11 @@ pub fn to_py(error: Error) -> PyErr {
         Error::File(
             FileError::Read { .. } | FileError::Write { .. } | FileError::WriteIo { .. },
         ) => PyOSError::new_err(message),
-        Error::File(_) | Error::Input(_) => PyValueError::new_err(message),
-        Error::Av2(Av2Error::Io { .. }) => PyOSError::new_err(message),
-        Error::Av2(_) => PyValueError::new_err(message),
+        Error::File(_) | Error::Input(_) | Error::Tensor { .. } => PyValueError::new_err(message),
+        Error::Dataset(e) => match e.downcast_ref::<Av2Error>() {
+            Some(Av2Error::Io { .. }) => PyOSError::new_err(message),
+            _ => PyValueError::new_err(message),
+        },
         Error::Device(_) => PyRuntimeError::new_err(message),
         // A kind of error added to the engine later: a failure, not the caller's input.
         _ => PyRuntimeError::new_err(message),

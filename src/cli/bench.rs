@@ -64,6 +64,9 @@ fn spread(values: &mut [f64]) -> (f64, f64, f64) {
     (median, values[0], values[n - 1])
 }
 
+/// Bytes of one lane point in a batch: position and vector (f32 pairs) and three flags.
+const LANE_POINT_BYTES: usize = 2 * 8 + 3;
+
 pub fn run(args: BenchArgs) -> Result<()> {
     if args.stream {
         return stream(args);
@@ -113,15 +116,20 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let p99 = batch_ms[(batch_ms.len() * 99).div_ceil(100).clamp(1, batch_ms.len()) - 1];
     let (pass, pass_min, pass_max) = spread(&mut pass_s);
     let scenes = file.scenes() as f64;
+    let agents = file.agents() as f64;
     let flops = work.flops(&config, file.modes) as f64;
     let scenes_per_sec = scenes / pass;
-    let mean_iterations = work.mode_iterations as f64 / file.modes as f64 / scenes;
+    let agents_per_sec = agents / pass;
+    let mean_iterations = work.mode_iterations as f64 / file.modes as f64 / agents;
+    // The map as the batch holds it: every lane point once per scene (positions, vectors, flags).
+    let map_bytes_per_scene = (file.lanes.len() * LANE_POINT_BYTES) as f64 / scenes;
     let (device, adapter) = (args.engine.device.to_string(), engine.describe());
     let cost = CostModel::new(&config, file.embed_dim, counts, card);
     let (predicted, predicted_dram) = cost.ms_per_batch();
     if args.json {
         let report = serde_json::json!({
             "scenes": file.scenes(),
+            "agents": file.agents(),
             "batch": size,
             "repeat": args.repeat,
             "fixed": policy.fixed,
@@ -131,13 +139,19 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "scenes_per_sec": scenes_per_sec,
             "scenes_per_sec_min": scenes / pass_max,
             "scenes_per_sec_max": scenes / pass_min,
+            "agents_per_sec": agents_per_sec,
+            "agents_per_sec_min": agents / pass_max,
+            "agents_per_sec_max": agents / pass_min,
+            "map_bytes_per_scene": map_bytes_per_scene,
             "ms_per_batch": ms,
             "ms_per_batch_min": ms_min,
             "ms_per_batch_max": ms_max,
             "ms_per_batch_p99": p99,
             "threads": rayon::current_num_threads(),
             "edges_per_scene": work.neighbours as f64 / scenes,
+            "edges_per_agent": work.neighbours as f64 / agents,
             "mflops_per_scene": flops / scenes / 1e6,
+            "mflops_per_agent": flops / agents / 1e6,
             "gflops_per_sec": flops / pass / 1e9,
             "mean_iterations": mean_iterations,
             "device": device,
@@ -148,8 +162,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     } else {
         println!("device        {adapter} (--device {device})");
         println!(
-            "scenes        {} in batches of {size}, {} timed passes",
+            "scenes        {} ({} agents) in batches of {size} scenes, {} timed passes",
             file.scenes(),
+            file.agents(),
             args.repeat
         );
         println!(
@@ -162,15 +177,21 @@ pub fn run(args: BenchArgs) -> Result<()> {
             scenes / pass_min
         );
         println!(
-            "iterations    {mean_iterations:.2} per scene{}{}",
+            "agents/s      {agents_per_sec:.1} median ({:.1} - {:.1})",
+            agents / pass_max,
+            agents / pass_min
+        );
+        println!("map           {map_bytes_per_scene:.0} bytes of lane points per scene");
+        println!(
+            "iterations    {mean_iterations:.2} per agent{}{}",
             if policy.fixed { " (fixed)" } else { "" },
             policy.budget.map_or(String::new(), |b| format!(
                 " (budget {b} per batch of {size})"
             ))
         );
         println!(
-            "neighbours    {:.0} per scene",
-            work.neighbours as f64 / scenes
+            "neighbours    {:.0} per agent",
+            work.neighbours as f64 / agents
         );
         println!(
             "model FLOPs   {:.1} MFLOPs per scene, {:.1} GFLOP/s",

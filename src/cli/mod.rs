@@ -107,8 +107,17 @@ impl PolicyArgs {
             budget: self.budget,
             split: self.budget_split,
         };
-        policy.check()?;
+        policy.check().map_err(|e| budget_hint(self.budget, e))?;
         Ok(policy)
+    }
+}
+
+/// A policy error as the command line says it: the library's `budget B: ...` names the
+/// option as it is typed, `--budget B: ...`.
+pub fn budget_hint(budget: Option<f32>, e: Error) -> Error {
+    match budget {
+        Some(_) => Error::Input(format!("--{e}")),
+        None => e,
     }
 }
 

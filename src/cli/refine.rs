@@ -161,7 +161,7 @@ fn refine_file(
             .map(|&i| i64::from(i))
             .sum::<i64>();
         tally.skipped += refined.iterations.iter().filter(|&&i| i == 0).count();
-        tally.allowed += policy.total_budget(batch.scenes()).unwrap_or(0);
+        tally.allowed += policy.total_budget(batch.agents()).unwrap_or(0);
         for &i in &refined.iterations {
             tally.histogram[i as usize] += 1;
         }

@@ -27,12 +27,16 @@ impl CpuBackend {
 impl SceneKernel for Reference {
     type State = SceneState;
     type Scratch = ();
+    /// The reference retrieves by the linear scan, the definition: nothing to prepare.
+    type Shared = ();
 
     fn describe(&self) -> String {
         format!("cpu reference ({} threads)", rayon::current_num_threads())
     }
 
     fn scratch(&self) {}
+
+    fn prepare(&self, _batch: &SceneBatch) {}
 
     fn start_scene(
         &self,
@@ -45,6 +49,7 @@ impl SceneKernel for Reference {
 
     fn iterate_scene(
         &self,
+        (): &(),
         (): &mut (),
         batch: &SceneBatch,
         s: usize,

@@ -3,7 +3,6 @@
 
 mod backend;
 pub mod encoder;
-pub mod geometry;
 pub mod ops;
 pub mod refine;
 pub mod stages;

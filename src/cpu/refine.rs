@@ -2,7 +2,7 @@
 //! iteration (steps 1-6), in the order MODEL.md gives them.
 
 use super::encoder::{AnchorContext, attention, update};
-use super::geometry::{Anchor, anchor, neighbours, path_length, to_scene_frame};
+use crate::geometry::{Anchor, anchor, neighbours, path_length, to_scene_frame};
 use super::ops::{add, elu, gru_cell, linear, mlp, widen};
 use crate::model::{HIDDEN, Weights};
 use crate::scene::SceneBatch;
@@ -120,7 +120,7 @@ pub fn iterate_scene_observed(
     let (k, t) = (batch.modes, batch.steps);
     let (n, per_segment) = (config.segments, config.steps_per_segment());
     let pos = pos_embed(weights, iteration + 1);
-    let lanes = batch.lane_range(s);
+    let lanes = batch.agent_lanes(s);
     let lane_positions = &batch.lanes.positions[lanes.clone()];
     let (origin, heading) = (batch.agent_origin[s], batch.agent_heading[s]);
 

@@ -45,7 +45,7 @@ impl<'a> CpuTrace<'a> {
         max_iterations: usize,
     ) -> (Self, Vec<f32>) {
         let mut scores = Vec::new();
-        let states = (0..batch.scenes())
+        let states = (0..batch.agents())
             .map(|s| {
                 let (state, q) = start_scene(weights, batch, s, max_iterations);
                 scores.extend(q);

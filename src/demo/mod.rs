@@ -242,7 +242,8 @@ pub fn preflight(options: &DemoOptions) -> Result<(Weights, Provenance)> {
     for &b in &options.budgets {
         Policy::adaptive(DEFAULT_THRESHOLD, 0)
             .with_budget(b)
-            .check()?;
+            .check()
+            .map_err(|e| Error::Input(format!("--{e}")))?;
     }
     let provenance = provenance(&options.weights)?;
     let weights = Weights::load(&options.weights)?;

@@ -16,7 +16,7 @@ use super::tile::{
     Column, TILE, columns, columns_mut, exp, layer_norm, layer_norm_stats, normed, product_all,
 };
 use super::weights::{CATEGORIES, FusedBlock, category};
-use crate::cpu::geometry::Anchor;
+use crate::geometry::Anchor;
 use crate::model::{LAYER_NORM_EPS, LayerNorm};
 use crate::scene::LanePoints;
 

@@ -1,13 +1,16 @@
-//! `Backend` for the fused CPU path: its per-scene steps as a `SceneKernel` (blocked weights, the
-//! instruction set chosen at run time), run by the shared per-scene skeleton in parallel over
-//! scenes with one scratch arena per worker.
+//! `Backend` for the fused CPU path: its per-agent steps as a `SceneKernel` (blocked weights, the
+//! instruction set chosen at run time, one lane index per scene built once per batch), run by
+//! the shared per-scene skeleton in parallel over agents with one scratch arena per worker.
 
 use std::sync::Arc;
+
+use rayon::prelude::*;
 
 use super::anchor::Scratch;
 use super::isa::{Isa, iterate_scene, start_scene};
 use super::scene::FusedState;
 use super::weights::FusedWeights;
+use crate::geometry::LaneIndex;
 use crate::model::Weights;
 use crate::scene::SceneBatch;
 use crate::schedule::{PerSceneBackend, SceneKernel};
@@ -54,6 +57,8 @@ impl FusedCpuBackend {
 impl SceneKernel for Fused {
     type State = FusedState;
     type Scratch = Scratch;
+    /// One lane index per scene of the batch.
+    type Shared = Vec<LaneIndex>;
 
     fn describe(&self) -> String {
         format!(
@@ -65,6 +70,14 @@ impl SceneKernel for Fused {
 
     fn scratch(&self) -> Scratch {
         Scratch::new()
+    }
+
+    fn prepare(&self, batch: &SceneBatch) -> Vec<LaneIndex> {
+        let cell = self.weights.config.r_hi;
+        (0..batch.scenes())
+            .into_par_iter()
+            .map(|s| LaneIndex::new(&batch.lanes.positions[batch.lane_range(s)], cell))
+            .collect()
     }
 
     fn start_scene(
@@ -79,6 +92,7 @@ impl SceneKernel for Fused {
 
     fn iterate_scene(
         &self,
+        indices: &Vec<LaneIndex>,
         scratch: &mut Scratch,
         batch: &SceneBatch,
         s: usize,
@@ -91,6 +105,7 @@ impl SceneKernel for Fused {
             &self.fused,
             config,
             batch,
+            &indices[batch.scene_of(s)],
             s,
             state,
             iteration,

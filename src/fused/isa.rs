@@ -8,6 +8,7 @@ use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx2, Avx512};
 use super::weights::FusedWeights;
+use crate::geometry::LaneIndex;
 use crate::model::ModelConfig;
 use crate::scene::SceneBatch;
 
@@ -72,12 +73,13 @@ macro_rules! entry_points {
             fw: &FusedWeights,
             c: &ModelConfig,
             b: &SceneBatch,
+            lanes: &LaneIndex,
             s: usize,
             state: &mut FusedState,
             iteration: usize,
             scratch: &mut Scratch,
         ) -> Vec<f32> {
-            iterate::<true, $simd, $ob>(fw, c, b, s, state, iteration, scratch)
+            iterate::<true, $simd, $ob>(fw, c, b, lanes, s, state, iteration, scratch)
         }
     };
 }
@@ -113,13 +115,15 @@ pub fn start_scene(
     }
 }
 
-/// Iteration `iteration` of scene `s` with the given instruction set.
+/// Iteration `iteration` of agent `s` with the given instruction set; `lanes` indexes the
+/// agent's scene.
 #[allow(clippy::too_many_arguments)]
 pub fn iterate_scene(
     isa: Isa,
     fw: &FusedWeights,
     c: &ModelConfig,
     b: &SceneBatch,
+    lanes: &LaneIndex,
     s: usize,
     state: &mut FusedState,
     iteration: usize,
@@ -128,10 +132,10 @@ pub fn iterate_scene(
     match isa {
         // SAFETY: `Isa::detect` returned this variant only after checking the features.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { iterate_avx512(fw, c, b, s, state, iteration, scratch) },
+        Isa::Avx512 => unsafe { iterate_avx512(fw, c, b, lanes, s, state, iteration, scratch) },
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { iterate_avx2(fw, c, b, s, state, iteration, scratch) },
-        _ => iterate::<PORTABLE_FMA, Scalar, 4>(fw, c, b, s, state, iteration, scratch),
+        Isa::Avx2 => unsafe { iterate_avx2(fw, c, b, lanes, s, state, iteration, scratch) },
+        _ => iterate::<PORTABLE_FMA, Scalar, 4>(fw, c, b, lanes, s, state, iteration, scratch),
     }
 }

@@ -6,7 +6,7 @@ use super::kernels::{W, layer_norm_row, relu};
 use super::simd::Simd;
 use super::tile::elu_scales;
 use super::weights::FusedWeights;
-use crate::cpu::geometry::{anchor, neighbours_into, path_length, to_scene_frame};
+use crate::geometry::{LaneIndex, anchor, path_length, to_scene_frame};
 use crate::cpu::refine::MIN_SCALE;
 use crate::model::ModelConfig;
 use crate::scene::SceneBatch;
@@ -142,7 +142,8 @@ fn add_pos(x: &[f32], pos: &[f32], out: &mut [f32]) {
     }
 }
 
-/// Iteration `iteration` for scene `s`; returns the K new scores. Retrieval and attention run
+/// Iteration `iteration` for agent `s`, whose scene's lane points `index` indexes; returns the
+/// K new scores. Retrieval and attention run
 /// per mode; every dense layer runs on all K modes at once, so its weights are read once.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
@@ -150,6 +151,7 @@ pub fn iterate<const FMA: bool, S: Simd, const OB: usize>(
     fw: &FusedWeights,
     config: &ModelConfig,
     batch: &SceneBatch,
+    index: &LaneIndex,
     s: usize,
     state: &mut FusedState,
     iteration: usize,
@@ -162,7 +164,7 @@ pub fn iterate<const FMA: bool, S: Simd, const OB: usize>(
         config.num_heads,
     );
     let pos = fw.pos(iteration + 1);
-    let lanes = batch.lane_range(s);
+    let lanes = batch.agent_lanes(s);
     let lane_positions = &batch.lanes.positions[lanes.clone()];
     let (origin, heading) = (batch.agent_origin[s], batch.agent_heading[s]);
 
@@ -187,7 +189,7 @@ pub fn iterate<const FMA: bool, S: Simd, const OB: usize>(
         block.lin_q.apply_rows::<FMA, OB>(&rows.xn, &mut rows.q);
         for mode in 0..k {
             let anchor = anchor(&scene_trajs[mode], config, segment);
-            neighbours_into(
+            index.neighbours_into(
                 lane_positions,
                 anchor.position,
                 radii[mode],

@@ -449,7 +449,13 @@ impl Backend for GpuBackend {
     }
 
     fn max_batch_scenes(&self, batch: &SceneBatch) -> usize {
-        let mut chunk = self.scene_limit(batch);
+        // The limits count agents (rows); a chunk holds whole scenes.
+        let most_agents = (0..batch.scenes())
+            .map(|s| batch.agent_range(s).len())
+            .max()
+            .unwrap_or(1)
+            .max(1);
+        let mut chunk = (self.scene_limit(batch) / most_agents).max(1);
         if let Some(cap) = self.scene_cap {
             chunk = chunk.min(cap.max(1));
         }
@@ -470,12 +476,12 @@ impl Backend for GpuBackend {
     }
 
     fn start(&mut self, batch: &SceneBatch, max_iterations: usize) -> Result<Vec<f32>> {
-        let s = batch.scenes();
+        let s = batch.agents();
         let k = batch.modes;
         let limit = self.scene_limit(batch);
         if s > limit {
             return Err(Error::Device(format!(
-                "{s} scenes in one batch, but the adapter's limits (max_storage_buffer_binding_size, \
+                "{s} agents in one batch, but the adapter's limits (max_storage_buffer_binding_size, \
                  max_compute_workgroups_per_dimension) allow {limit} on {}",
                 self.ctx.adapter
             )));

@@ -39,10 +39,10 @@ pub fn scene_records(batch: &SceneBatch) -> Result<Vec<SceneRecord>> {
             "{max} lane points in one batch; the GPU path indexes them with 32 bits"
         )));
     }
-    Ok((0..batch.scenes())
+    Ok((0..batch.agents())
         .map(|s| {
             let (sin, cos) = batch.agent_heading[s].sin_cos();
-            let range = batch.lane_range(s);
+            let range = batch.agent_lanes(s);
             SceneRecord {
                 origin: batch.agent_origin[s],
                 rotation: [cos, sin],

@@ -6,10 +6,11 @@ mod batch;
 mod batch_file;
 mod identity;
 mod output;
+pub mod schema;
 mod shards;
 mod stream;
 
-pub use batch::{LanePoints, SceneBatch};
+pub use batch::{Column, LanePoints, SceneBatch};
 pub use batch_file::{batch_from_file, batch_from_tensors, batch_writer, read_batch, write_batch};
 pub use identity::{SCENE_IDS_KEY, SceneIdentity, ids_from_json, ids_to_json};
 pub use output::RefineOutput;

@@ -50,8 +50,14 @@ impl RefineOutput {
         }
     }
 
-    pub fn scenes(&self) -> usize {
+    /// A, the agents refined (the rows of every tensor; one per scene in a one-agent batch).
+    pub fn agents(&self) -> usize {
         self.iterations.len()
+    }
+
+    /// The rows of every tensor: [`RefineOutput::agents`].
+    pub fn scenes(&self) -> usize {
+        self.agents()
     }
 
     /// Appends another output of the same sizes (chunked runs).
@@ -66,14 +72,14 @@ impl RefineOutput {
 
     /// Checks that this output can be of `batch`: the same S, K and T; the error says both.
     pub fn check_batch(&self, batch: &SceneBatch) -> Result<(), String> {
-        if self.scenes() != batch.scenes() || self.modes != batch.modes || self.steps != batch.steps
+        if self.agents() != batch.agents() || self.modes != batch.modes || self.steps != batch.steps
         {
             return Err(format!(
-                "holds S = {}, K = {}, T = {}, but the scene batch has S = {}, K = {}, T = {}",
-                self.scenes(),
+                "holds A = {} agents, K = {}, T = {}, but the scene batch has A = {}, K = {}, T = {}",
+                self.agents(),
                 self.modes,
                 self.steps,
-                batch.scenes(),
+                batch.agents(),
                 batch.modes,
                 batch.steps
             ));

@@ -1,17 +1,18 @@
 //! Scene batches and refinement outputs of any size, a chunk of scenes at a time: `SceneFile`
-//! reads the scenes of a range from a batch file (only those bytes), checked as a whole file
-//! is; `OutputFile` reads an output's rows the same way; `OutputWriter` writes an output file in
+//! reads the scenes of a range (with all their agents and lane points, the rows each tensor's
+//! schema entry names) from a batch file (only those bytes), checked as a whole file is; `OutputFile` reads an output's rows the same way; `OutputWriter` writes an output file in
 //! its final layout chunk by chunk, atomically. A run over chunks gives exactly the tensors one
 //! run over the whole file gives, whenever scenes are independent (no compute budget).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::ops::Range;
 use std::path::Path;
 
 use safetensors::Dtype;
 
-use super::batch::{SceneBatch, check_lane_offsets};
+use super::batch::{SceneBatch, check_offsets};
 use super::batch_file::batch_from_tensors;
+use super::schema::{self, Per, SCHEMA, Sizes, TensorSpec, Values};
 use super::identity::{SCENE_IDS_KEY, SceneIdentity, ids_from_json, ids_to_json};
 use super::output::RefineOutput;
 use crate::tensor_file::{FileError, Tensor, TensorProblem};
@@ -20,131 +21,108 @@ use crate::tensor_stream::{RowView, StreamWriter, TensorIndex};
 /// The default number of scenes a streaming command holds at once.
 pub const DEFAULT_CHUNK: usize = 4096;
 
-/// The tensors of a batch file indexed by lane point rather than by scene.
-const LANE_TENSORS: [&str; 5] = [
-    "lane_positions",
-    "lane_vectors",
-    "lane_is_intersection",
-    "lane_turn_direction",
-    "lane_traffic_control",
-];
-
-/// A scene-batch file opened for reading by chunks: its header, its lane offsets and its scene
-/// identities are held, nothing else.
+/// A scene-batch file opened for reading by chunks of whole scenes: its header, its offsets
+/// (lane points and agents per scene) and its identities are held, nothing else.
 pub struct SceneFile {
     index: TensorIndex,
-    scenes: usize,
-    /// K and T, from `traj`'s shape.
-    modes: usize,
-    steps: usize,
+    sizes: Sizes,
     lane_offsets: Vec<usize>,
+    /// `[S + 1]`; `0..=S` for a file of one agent per scene.
+    agent_offsets: Vec<usize>,
+    multi_agent: bool,
     ids: Option<Vec<SceneIdentity>>,
 }
 
 impl SceneFile {
-    /// Opens `path`, checking what a chunk cannot check alone: that every per-scene tensor has
-    /// S rows and that the lane offsets run from 0 to L without decreasing.
+    /// Opens `path`, checking what a chunk cannot check alone: every schema tensor's shape
+    /// against the others' and that the offsets run from 0 to their counts without decreasing.
     pub fn open(path: &Path) -> Result<Self, FileError> {
         let index = TensorIndex::open(path)?;
         let label = index.label().to_string();
-        let err =
-            |tensor: &str, problem: String| TensorProblem::new(tensor, problem).in_file(&label);
-        let traj = index
-            .entry("traj")
-            .ok_or_else(|| err("traj", "missing".into()))?;
-        let (scenes, k, t) = match traj.shape.as_slice() {
-            &[s, k, t, 2] => (s, k, t),
-            other => {
-                return Err(err(
-                    "traj",
-                    format!("shape {other:?}, expected [S, K, T, 2]"),
-                ));
-            }
-        };
-        let lanes = index
-            .entry("lane_positions")
-            .ok_or_else(|| err("lane_positions", "missing".into()))?;
-        let l = match lanes.shape.as_slice() {
-            &[l, 2] => l,
-            other => {
-                return Err(err(
-                    "lane_positions",
-                    format!("shape {other:?}, expected [L, 2]"),
-                ));
-            }
-        };
-        // What a chunk cannot see: each tensor's count of scenes (or of lane points).
-        for (name, entry) in index.entries() {
-            let (rows, expected) = match name.as_str() {
-                "lane_offsets" => (scenes + 1, format!("[{}]", scenes + 1)),
-                "lane_vectors" => (l, format!("[{l}, 2]")),
-                n if LANE_TENSORS.contains(&n) => (l, format!("[{l}]")),
-                "embed" => (scenes, format!("[{scenes}, {k}, D]")),
-                "agent_origin" => (scenes, format!("[{scenes}, 2]")),
-                "agent_heading" => (scenes, format!("[{scenes}]")),
-                "gt" => (scenes, format!("[{scenes}, {t}, 2]")),
-                "gt_valid" => (scenes, format!("[{scenes}, {t}]")),
-                "prob" => (scenes, format!("[{scenes}, {k}]")),
-                "history" => (scenes, format!("[{scenes}, H, 2]")),
-                _ => (scenes, format!("{scenes} scenes first")),
-            };
-            if entry.shape.first() != Some(&rows) {
-                return Err(err(
-                    name,
-                    format!("shape {:?}, expected {expected}", entry.shape),
-                ));
-            }
-        }
+        let shapes: BTreeMap<&str, Vec<usize>> = SCHEMA
+            .iter()
+            .filter_map(|spec| Some((spec.name, index.entry(spec.name)?.shape.clone())))
+            .collect();
+        let sizes = schema::bind_sizes(&shapes).map_err(|p| p.in_file(&label))?;
         let view = RowView {
             index: &index,
             label: label.clone(),
-            rows: 0..scenes + 1,
+            rows: 0..sizes.scenes + 1,
             ranges: HashMap::new(),
             replaced: HashMap::new(),
             metadata: HashMap::new(),
         };
-        let offsets = crate::tensor_file::TensorSource::int(&view, "lane_offsets")?;
-        let lane_offsets = offsets
-            .data
-            .iter()
-            .map(|&o| usize::try_from(o))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|_| err("lane_offsets", "holds a negative offset".into()))?;
-        check_lane_offsets(&lane_offsets, l).map_err(|p| p.in_file(&label))?;
+        let read_offsets = |spec: &TensorSpec| -> Result<Vec<usize>, FileError> {
+            let offsets = crate::tensor_file::TensorSource::int(&view, spec.name)?;
+            let offsets = offsets
+                .data
+                .iter()
+                .map(|&o| usize::try_from(o))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|_| TensorProblem::new(spec.name, "holds a negative offset").in_file(&label))?;
+            let (of, strict) = match spec.values {
+                Values::StrictOffsets(of) => (of, true),
+                Values::Offsets(of) => (of, false),
+                _ => (Per::Batch, false),
+            };
+            check_offsets(spec.name, &offsets, sizes.rows(of), of, strict)
+                .map_err(|p| p.in_file(&label))?;
+            Ok(offsets)
+        };
+        let mut offsets = BTreeMap::new();
+        for spec in SCHEMA.iter().filter(|spec| spec.per == Per::Batch) {
+            if shapes.contains_key(spec.name) {
+                offsets.insert(spec.name, read_offsets(spec)?);
+            }
+        }
+        // Both present where the schema says so (`bind_sizes` checked).
+        let lane_offsets = offsets.remove(schema::LANE_OFFSETS).unwrap_or_default();
+        let multi_agent = offsets.contains_key(schema::AGENT_OFFSETS);
+        let agent_offsets = offsets
+            .remove(schema::AGENT_OFFSETS)
+            .unwrap_or_else(|| (0..=sizes.scenes).collect());
         let ids = match index.metadata().get(SCENE_IDS_KEY) {
             None => None,
-            Some(text) => {
-                Some(
-                    ids_from_json(text, scenes).map_err(|problem| FileError::Metadata {
-                        path: label.clone(),
-                        key: SCENE_IDS_KEY.into(),
-                        problem,
-                    })?,
-                )
-            }
+            Some(text) => Some(ids_from_json(text, sizes.agents).map_err(|problem| {
+                FileError::Metadata {
+                    path: label.clone(),
+                    key: SCENE_IDS_KEY.into(),
+                    problem,
+                }
+            })?),
         };
         Ok(Self {
             index,
-            scenes,
-            modes: k,
-            steps: t,
+            sizes,
             lane_offsets,
+            agent_offsets,
+            multi_agent,
             ids,
         })
     }
 
     pub fn scenes(&self) -> usize {
-        self.scenes
+        self.sizes.scenes
     }
 
-    /// K, the proposals per scene.
+    /// A, the agents of every scene (S for a file of one agent per scene).
+    pub fn agents(&self) -> usize {
+        self.sizes.agents
+    }
+
+    /// The agents of the scenes `range`.
+    pub fn agent_range(&self, range: Range<usize>) -> Range<usize> {
+        self.agent_offsets[range.start]..self.agent_offsets[range.end]
+    }
+
+    /// K, the proposals per agent.
     pub fn modes(&self) -> usize {
-        self.modes
+        self.sizes.modes
     }
 
     /// T, the future steps per proposal.
     pub fn steps(&self) -> usize {
-        self.steps
+        self.sizes.steps
     }
 
     pub fn label(&self) -> &str {
@@ -153,7 +131,7 @@ impl SceneFile {
 
     /// Whether the file holds ground truth (`gt`).
     pub fn contains_gt(&self) -> bool {
-        self.index.entry("gt").is_some()
+        self.index.entry(schema::GT).is_some()
     }
 
     /// The batch's metadata (provenance), as `SceneBatch::metadata` would hold it.
@@ -161,44 +139,53 @@ impl SceneFile {
         self.index.metadata()
     }
 
-    /// The scenes `range` as a batch, read and checked as `read_batch` reads and checks a file;
-    /// errors name the file and the scenes.
+    /// The scenes `range` (with all their agents and lane points) as a batch, read and checked
+    /// as `read_batch` reads and checks a file; errors name the file and the scenes.
     pub fn chunk(&self, range: Range<usize>) -> Result<SceneBatch, FileError> {
-        if range.start > range.end || range.end > self.scenes {
+        let scenes = self.scenes();
+        if range.start > range.end || range.end > scenes {
             return Err(FileError::Format {
                 path: self.label().to_string(),
-                reason: format!("scenes {range:?} asked of a batch of {}", self.scenes),
+                reason: format!("scenes {range:?} asked of a batch of {scenes}"),
             });
         }
-        let lanes = self.lane_offsets[range.start]..self.lane_offsets[range.end];
-        let rebased: Vec<i64> = self.lane_offsets[range.start..=range.end]
-            .iter()
-            .map(|&o| (o - lanes.start) as i64)
-            .collect();
+        let rebase = |offsets: &[usize]| -> (Range<usize>, Tensor<i64>) {
+            let rows = offsets[range.start]..offsets[range.end];
+            let data: Vec<i64> = offsets[range.start..=range.end]
+                .iter()
+                .map(|&o| (o - rows.start) as i64)
+                .collect();
+            let shape = vec![data.len()];
+            (rows, Tensor { shape, data })
+        };
+        let (lanes, lane_offsets) = rebase(&self.lane_offsets);
+        let (agents, agent_offsets) = rebase(&self.agent_offsets);
         let mut metadata = self.index.metadata().clone();
         if let Some(ids) = &self.ids {
-            metadata.insert(SCENE_IDS_KEY.into(), ids_to_json(&ids[range.clone()]));
+            metadata.insert(SCENE_IDS_KEY.into(), ids_to_json(&ids[agents.clone()]));
         }
-        let label = if range.start == 0 && range.end == self.scenes {
+        let label = if range.start == 0 && range.end == scenes {
             self.label().to_string()
         } else {
             format!("{} (scenes {}..{})", self.label(), range.start, range.end)
         };
+        let mut replaced = HashMap::from([(schema::LANE_OFFSETS.to_string(), lane_offsets)]);
+        if self.multi_agent {
+            replaced.insert(schema::AGENT_OFFSETS.to_string(), agent_offsets);
+        }
         let view = RowView {
             index: &self.index,
             label,
             rows: range.clone(),
-            ranges: LANE_TENSORS
+            ranges: SCHEMA
                 .iter()
-                .map(|name| (name.to_string(), lanes.clone()))
+                .filter_map(|spec| match spec.per {
+                    Per::Agent => Some((spec.name.to_string(), agents.clone())),
+                    Per::LanePoint => Some((spec.name.to_string(), lanes.clone())),
+                    Per::Batch => None,
+                })
                 .collect(),
-            replaced: HashMap::from([(
-                "lane_offsets".to_string(),
-                Tensor {
-                    shape: vec![rebased.len()],
-                    data: rebased,
-                },
-            )]),
+            replaced,
             metadata,
         };
         batch_from_tensors(&view)
@@ -206,7 +193,7 @@ impl SceneFile {
 
     /// The scene ranges of chunks of at most `chunk` scenes, in order.
     pub fn chunks(&self, chunk: usize) -> impl Iterator<Item = Range<usize>> + use<> {
-        chunk_ranges(self.scenes, chunk)
+        chunk_ranges(self.scenes(), chunk)
     }
 }
 

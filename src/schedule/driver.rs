@@ -1,8 +1,10 @@
-//! Runs a batch through a backend under a policy: score, skip, iterate the scenes still running,
-//! stop each one when its score falls, and assemble the output. Under a budget each round
-//! refines only the lowest-scored running scenes its share of the budget pays for. Large batches
-//! run in chunks; without a budget scenes are independent, so chunking never changes a result;
-//! with one, each chunk gets the budget of its own scenes (see `refine`).
+//! Runs a batch through a backend under a policy: score, skip, iterate the agents still running,
+//! stop each one when its own score falls, and assemble the output. The scheduler's unit is the
+//! agent (a row of the batch; one per scene in a one-agent batch): each agent's quality score
+//! decides for it alone. Under a budget each round refines only the lowest-scored running agents
+//! its share of the budget pays for. Large batches run in chunks of whole scenes; without a
+//! budget agents are independent, so chunking never changes a result; with one, each chunk gets
+//! the budget of its own agents (see `refine`).
 
 use super::backend::Backend;
 use super::policy::Policy;
@@ -11,12 +13,14 @@ use crate::metrics::{probabilities, softmax};
 use crate::model::ModelConfig;
 use crate::scene::{RefineOutput, SceneBatch};
 
-/// Refines every scene of `batch` (already validated against `config`).
+/// Refines every agent of `batch`, which must fit `config` and pass `SceneBatch::validate`
+/// (the engine checks both; a batch that does not is an error here too).
 ///
-/// Under a budget of B iterations per scene, the batch spends at most floor(B * S + 1e-6)
-/// scene-iterations. Where the backend takes fewer scenes than the batch holds and the batch
-/// runs in chunks, each chunk gets floor(B * S_c + 1e-6) of its own S_c scenes, so the bound holds
-/// for the whole batch; which scenes get the iterations then depends on where the chunks fall.
+/// Under a budget of B iterations per agent, the batch spends at most floor(B * A + 1e-6)
+/// agent-iterations. Where the backend takes fewer scenes than the batch holds and the batch
+/// runs in chunks of whole scenes, each chunk gets floor(B * A_c + 1e-6) of its own A_c agents, so
+/// the bound holds for the whole batch; which agents get the iterations then depends on where
+/// the chunks fall.
 pub fn refine(
     backend: &mut dyn Backend,
     config: &ModelConfig,
@@ -25,11 +29,17 @@ pub fn refine(
 ) -> Result<RefineOutput> {
     if policy.max_iterations > config.iterations {
         return Err(Error::Input(format!(
-            "--max-iterations {} exceeds the {} iterations the weights were trained for",
+            "max_iterations = {} exceeds the {} iterations the weights were trained for",
             policy.max_iterations, config.iterations
         )));
     }
     policy.check()?;
+    batch
+        .validate()
+        .map_err(|p| Error::input("scene batch", p))?;
+    batch
+        .check_model(config)
+        .map_err(|p| Error::input("scene batch", p))?;
     let chunk = backend.max_batch_scenes(batch).max(1);
     if batch.scenes() <= chunk {
         return refine_chunk(backend, config, batch, policy);
@@ -54,7 +64,7 @@ fn refine_chunk(
     batch: &SceneBatch,
     policy: &Policy,
 ) -> Result<RefineOutput> {
-    let (s, k, n) = (batch.scenes(), batch.modes, policy.max_iterations);
+    let (s, k, n) = (batch.agents(), batch.modes, policy.max_iterations);
     let mut out = RefineOutput::new(s, k, batch.steps, config.segments, n);
     if s == 0 {
         return Ok(out);
@@ -133,7 +143,7 @@ fn lowest_scored(running: &[u32], score: &[f32], quota: u64) -> Vec<u32> {
 /// A scene that ran no iteration returns its proposals, scale NaN, and `log(prob)` (or 0) logits.
 fn keep_proposals_where_not_run(batch: &SceneBatch, out: &mut RefineOutput) {
     let (k, per) = (batch.modes, batch.modes * batch.steps * 2);
-    for scene in 0..batch.scenes() {
+    for scene in 0..batch.agents() {
         if out.iterations[scene] != 0 {
             continue;
         }

@@ -1,8 +1,9 @@
-//! The skeleton both CPU backends share (`PerSceneBackend`): one state per scene, started in
-//! parallel, the scenes an iteration runs picked from the scheduler's active list (checked
-//! ascending and unique, so that no scene is dropped or run twice), and every state written into
-//! the output at the end. The paths differ only in how they start and iterate one scene
-//! (`SceneKernel`).
+//! The skeleton both CPU backends share (`PerSceneBackend`): what a path prepares once per batch
+//! (the fused path's per-scene lane indices), one state per agent, started in parallel, the
+//! agents an iteration runs picked from the scheduler's active list (checked ascending and
+//! unique, so that no agent is dropped or run twice), and every state written into the output at
+//! the end. The paths differ only in how they prepare, start and iterate (`SceneKernel`); the
+//! word "scene" in the names below is the scheduler's row, an agent.
 
 use rayon::prelude::*;
 
@@ -38,8 +39,8 @@ impl<S: SceneOutput + Send> SceneStates<S> {
         batch: &SceneBatch,
         start: impl Fn(usize) -> (S, Vec<f32>) + Sync + Send,
     ) -> Vec<f32> {
-        let started: Vec<(S, Vec<f32>)> = (0..batch.scenes()).into_par_iter().map(start).collect();
-        let mut scores = Vec::with_capacity(batch.scenes() * batch.modes);
+        let started: Vec<(S, Vec<f32>)> = (0..batch.agents()).into_par_iter().map(start).collect();
+        let mut scores = Vec::with_capacity(batch.agents() * batch.modes);
         self.states = started
             .into_iter()
             .map(|(state, q)| {
@@ -99,7 +100,7 @@ impl<S: SceneOutput + Send> SceneStates<S> {
     /// Writes every scene's state into `out` and drops the states.
     pub fn finish(&mut self, batch: &SceneBatch, out: &mut RefineOutput) {
         let (k, per) = (batch.modes, batch.modes * batch.steps * 2);
-        let edges = out.edges.len() / batch.scenes().max(1);
+        let edges = out.edges.len() / batch.agents().max(1);
         for (s, state) in self.states.iter().enumerate() {
             out.traj[s * per..(s + 1) * per].copy_from_slice(state.traj());
             out.scale[s * per..(s + 1) * per].copy_from_slice(state.scale());
@@ -116,10 +117,14 @@ pub trait SceneKernel: Send {
     type State: SceneOutput + Send;
     /// Per-worker working memory.
     type Scratch;
+    /// What the path prepares once per batch and every iteration reads (`()` for nothing).
+    type Shared: Send + Sync;
 
     /// One line naming the path (`Backend::describe`).
     fn describe(&self) -> String;
     fn scratch(&self) -> Self::Scratch;
+    /// Prepares what every agent of `batch` shares (per-scene data such as lane indices).
+    fn prepare(&self, batch: &SceneBatch) -> Self::Shared;
     /// MODEL.md step 0 for scene `s`: its state and its K initial scores.
     fn start_scene(
         &self,
@@ -130,6 +135,7 @@ pub trait SceneKernel: Send {
     /// Iteration `iteration` for scene `s`: its K new scores.
     fn iterate_scene(
         &self,
+        shared: &Self::Shared,
         scratch: &mut Self::Scratch,
         batch: &SceneBatch,
         s: usize,
@@ -141,6 +147,8 @@ pub trait SceneKernel: Send {
 /// The `Backend` of a per-scene CPU path: its kernel and the batch's scene states.
 pub struct PerSceneBackend<K: SceneKernel> {
     kernel: K,
+    /// What `prepare` made for the batch being refined.
+    shared: Option<K::Shared>,
     states: SceneStates<K::State>,
 }
 
@@ -148,6 +156,7 @@ impl<K: SceneKernel> PerSceneBackend<K> {
     pub fn from_kernel(kernel: K) -> Self {
         Self {
             kernel,
+            shared: None,
             states: SceneStates::default(),
         }
     }
@@ -164,6 +173,7 @@ impl<K: SceneKernel + Sync> Backend for PerSceneBackend<K> {
 
     fn start(&mut self, batch: &SceneBatch, max_iterations: usize) -> Result<Vec<f32>> {
         let kernel = &self.kernel;
+        self.shared = Some(kernel.prepare(batch));
         Ok(self
             .states
             .start(batch, |s| kernel.start_scene(batch, s, max_iterations)))
@@ -176,15 +186,21 @@ impl<K: SceneKernel + Sync> Backend for PerSceneBackend<K> {
         active: &[u32],
     ) -> Result<Iterated> {
         let kernel = &self.kernel;
+        let Some(shared) = &self.shared else {
+            return Err(Error::Device(
+                "an iteration was asked of a backend that was not started".into(),
+            ));
+        };
         self.states.iterate(
             active,
             || kernel.scratch(),
-            |scratch, s, state| kernel.iterate_scene(scratch, batch, s, state, iteration),
+            |scratch, s, state| kernel.iterate_scene(shared, scratch, batch, s, state, iteration),
         )
     }
 
     fn finish(&mut self, batch: &SceneBatch, out: &mut RefineOutput) -> Result<()> {
         self.states.finish(batch, out);
+        self.shared = None;
         Ok(())
     }
 }

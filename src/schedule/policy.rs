@@ -4,7 +4,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::error::{Error, Result};
+use crate::error::{Error, ParseError, Result};
 
 /// How a scene's K per-mode quality scores are reduced to one decision score.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -80,13 +80,15 @@ impl ScoreReduce {
 }
 
 impl FromStr for ScoreReduce {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = ParseError;
+    fn from_str(s: &str) -> Result<Self, ParseError> {
         Self::ALL
             .into_iter()
             .find(|r| r.name() == s)
-            .ok_or_else(|| {
-                format!("unknown score reduction `{s}` (expected mean, max, min, top or weighted)")
+            .ok_or_else(|| ParseError {
+                what: "score reduction",
+                got: s.to_string(),
+                expected: "mean, max, min, top or weighted",
             })
     }
 }
@@ -147,12 +149,16 @@ impl BudgetSplit {
 }
 
 impl FromStr for BudgetSplit {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = ParseError;
+    fn from_str(s: &str) -> Result<Self, ParseError> {
         Self::ALL
             .into_iter()
             .find(|r| r.name() == s)
-            .ok_or_else(|| format!("unknown budget split `{s}` (expected paced, even or greedy)"))
+            .ok_or_else(|| ParseError {
+                what: "budget split",
+                got: s.to_string(),
+                expected: "paced, even or greedy",
+            })
     }
 }
 
@@ -223,7 +229,7 @@ impl Policy {
             && !(b.is_finite() && b >= 0.0)
         {
             return Err(Error::Input(format!(
-                "--budget {b}: the budget must be a finite number of iterations per scene, at \
+                "budget {b}: the budget must be a finite number of iterations per agent, at \
                  least 0"
             )));
         }
@@ -382,7 +388,8 @@ mod tests {
     fn bad_budgets_are_errors() {
         for b in [-1.0, f32::NAN, f32::INFINITY] {
             let e = Policy::adaptive(0.5, 5).with_budget(b).check().unwrap_err();
-            assert!(e.to_string().contains("--budget"), "{e}");
+            assert!(e.to_string().contains("budget "), "{e}");
+            assert!(!e.to_string().contains("--"), "no CLI flag in a library message: {e}");
         }
         assert!(Policy::adaptive(0.5, 5).with_budget(0.0).check().is_ok());
     }

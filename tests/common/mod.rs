@@ -257,3 +257,31 @@ pub fn refine_on_cpu(
     args.extend_from_slice(extra);
     smartrefine(&args)
 }
+
+/// A multi-agent batch made of the one-agent scenes of `batch`: consecutive groups of `sizes`
+/// agents (summing to its scene count) become one scene each, whose map is the group's lane
+/// points together. Every agent keeps its own frame, proposals and embeddings.
+pub fn grouped(batch: &SceneBatch, sizes: &[usize]) -> SceneBatch {
+    assert_eq!(sizes.iter().sum::<usize>(), batch.scenes(), "sizes cover the batch");
+    let mut out = batch.clone();
+    out.lanes = Default::default();
+    out.lane_offsets = vec![0];
+    let mut agent_offsets = vec![0];
+    let mut first = 0;
+    for &n in sizes {
+        for s in first..first + n {
+            out.lanes.extend_from(&batch.lanes, batch.lane_range(s));
+        }
+        out.lane_offsets.push(out.lanes.len());
+        first += n;
+        agent_offsets.push(first);
+    }
+    out.agent_offsets = Some(agent_offsets);
+    out.validate().expect("a grouped batch is valid");
+    out
+}
+
+/// The bits of every float (NaN equals NaN of the same bits): for bit-for-bit comparisons.
+pub fn bits(values: &[f32]) -> Vec<u32> {
+    values.iter().map(|v| v.to_bits()).collect()
+}

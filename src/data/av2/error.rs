@@ -55,3 +55,9 @@ pub enum Av2Error {
         y: f64,
     },
 }
+
+impl From<Av2Error> for crate::error::Error {
+    fn from(e: Av2Error) -> Self {
+        Self::Dataset(Box::new(e))
+    }
+}
