@@ -1,12 +1,12 @@
 //! The lane graph the map-aware backbone drives on: every lane segment near the agent as a
 //! centerline in the agent frame, with the segments that follow it, precede it, and the
-//! neighbours beside it that a vehicle may change into. Synthetic maps (`from_synth_map`) and
+//! neighbours beside it that a vehicle may change into. Synthetic maps (`synth::from_synth_map`) and
 //! Argoverse 2 maps (`crate::data::av2::lane_graph`) are both turned into this form, so the
 //! backbone sees one kind of map whatever the source.
 
 use glam::DVec2;
 
-use super::synth::map::{Map, Turn};
+use super::common::Turn;
 
 /// One lane segment, agent frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -81,53 +81,6 @@ impl LaneGraph {
             .iter()
             .any(|p| p.length_squared() <= GRAPH_RADIUS * GRAPH_RADIUS)
     }
-}
-
-/// The graph of a synthetic map seen from an agent at `position` with `heading` (map frame),
-/// without the map's points more than `crop` metres ahead of the agent when given. Stop lines:
-/// the ends of controlled approaches when the map marks its `controls`; otherwise, as on
-/// Argoverse 2 maps, the end of every segment that leads into an intersection.
-pub fn from_synth_map(
-    map: &Map,
-    position: DVec2,
-    heading: f64,
-    crop: Option<f64>,
-    controls: bool,
-) -> LaneGraph {
-    let (s, c) = (libm::sin(-heading), libm::cos(-heading));
-    let to_agent = |p: DVec2| {
-        let d = p - position;
-        DVec2::new(c * d.x - s * d.y, s * d.x + c * d.y)
-    };
-    let lanes: Vec<GraphLane> = map
-        .lanes
-        .iter()
-        .map(|l| GraphLane {
-            points: l
-                .points
-                .iter()
-                .map(|&p| to_agent(p))
-                .filter(|p| crop.is_none_or(|ahead| p.x <= ahead))
-                .collect(),
-            successors: l.successors.clone(),
-            predecessors: l.predecessors.clone(),
-            left: l.left,
-            right: l.right,
-            is_intersection: l.is_intersection,
-            turn: l.turn,
-            stop_at_end: !l.is_intersection
-                && if controls {
-                    l.traffic_control
-                } else {
-                    l.successors.iter().any(|&n| map.lanes[n].is_intersection)
-                },
-        })
-        .collect();
-    let keep: Vec<bool> = lanes
-        .iter()
-        .map(|l| l.points.len() >= 2 && LaneGraph::near(&l.points))
-        .collect();
-    LaneGraph::from_parts(lanes, &keep)
 }
 
 #[cfg(test)]

@@ -1,4 +1,5 @@
-//! Data sources: synthetic driving scenes (`synth`, with their assembly into sets), real
+//! Data sources: the vocabulary they share (`common`: time step, turns, angles, horizon
+//! presets), synthetic driving scenes (`synth`, with their assembly into sets), real
 //! Argoverse 2 scenarios and maps (`av2`), the lane graph both give the backbones
 //! (`lane_graph`), the built-in backbones that turn an agent's history into the proposals and
 //! features refinement consumes (`backbone`), and the one builder that makes any source's scenes
@@ -7,6 +8,7 @@
 pub mod av2;
 pub mod backbone;
 pub mod batch_builder;
+pub mod common;
 pub mod lane_graph;
 pub mod synth;
 

@@ -13,8 +13,8 @@
 use glam::DVec2;
 
 use super::map::{Av2Map, LaneSegment, turn_directions};
+use crate::data::common::{Turn, wrap_angle};
 use crate::data::lane_graph::{GraphLane, LaneGraph};
-use crate::data::synth::{Turn, wrap_angle};
 
 /// Whether the lane points of `lane_type` go into the scene of a focal agent of `object_type`:
 /// the lanes it drives on, and for pedestrians (who drive on none) the vehicle lanes.

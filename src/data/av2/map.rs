@@ -234,7 +234,7 @@ pub fn total_turning(points: &[[f64; 2]]) -> f64 {
         .collect();
     directions
         .windows(2)
-        .map(|d| crate::data::synth::wrap_angle(d[1] - d[0]))
+        .map(|d| crate::data::common::wrap_angle(d[1] - d[0]))
         .sum()
 }
 

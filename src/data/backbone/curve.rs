@@ -78,7 +78,7 @@ impl Curve {
             .collect();
         for i in 1..n {
             headings[i] =
-                headings[i - 1] + crate::data::synth::wrap_angle(headings[i] - headings[i - 1]);
+                headings[i - 1] + crate::data::common::wrap_angle(headings[i] - headings[i - 1]);
         }
         let window = 3usize;
         let curvature = (0..n)

@@ -1,6 +1,7 @@
 //! The lanes backbone's 128-wide feature per proposal (each value scaled to order one; the
 //! caller clamps to +-5):
-//! - 0..16 the history's kinematics (`kinematics::history_features`, the same for every mode);
+//! - 0..16 the history's kinematics (`state_estimate::history_features`, the same for every
+//!   mode);
 //! - 16..24 the proposal's shape: endpoint x / 50 and y / 20, heading change / (pi / 2), length
 //!   / 50, mean curvature * 10, peak yaw rate / 0.5, final speed / 10, mean acceleration / 3;
 //! - 24..40 its route: on a lane (1) or kinematic (0), the agent's offset from the route / 2 and
@@ -20,11 +21,11 @@
 //!   delay / 3; 127 the distance to the nearest other proposal's endpoint / 10.
 
 use super::curve::{Curve, STEP};
-use super::kinematics::{Kinematics, push_history, push_shape, push_track, sample_steps};
 use super::profiles::{KINDS, Profile, Track};
 use super::routes::{Route, Start};
+use super::state_estimate::{Kinematics, push_history, push_shape, push_track, sample_steps};
 use super::{FEATURES, MODES};
-use crate::data::synth::{DT, Turn};
+use crate::data::common::{DT, Turn};
 
 /// What the scene's lane search found.
 pub(super) struct SceneFacts {
@@ -109,7 +110,7 @@ pub(super) fn lane_features(
     let peak_yaw = track
         .headings
         .windows(2)
-        .map(|w| crate::data::synth::wrap_angle(w[1] - w[0]).abs() / DT)
+        .map(|w| crate::data::common::wrap_angle(w[1] - w[0]).abs() / DT)
         .fold(0.0, f64::max);
     let final_speed = track.speeds[steps - 1];
     let horizon = steps as f64 * DT;

@@ -1,7 +1,7 @@
 //! The kinematic backbone (`--backbone kinematic`): K = 6 kinematic hypotheses from the agent's
 //! history, a D = 128 feature per hypothesis and a probability for each. It never looks at the
 //! map, so it misses lane curvature, the moment a turn begins, stops at traffic controls and lane
-//! changes. The state estimate is `kinematics::estimate`.
+//! changes. The state estimate is `state_estimate::estimate`.
 //!
 //! Hypotheses (mode order), each rolled out at 10 Hz from the current speed along the current
 //! direction of motion:
@@ -27,11 +27,11 @@
 //!   (sin, cos); 96..112 its speed there / 10;
 //! - 112..128 the history's last 2 s at 8 evenly spaced steps (x / 50, y / 10).
 
-use super::kinematics::{
+use super::state_estimate::{
     Kinematics, estimate, history_features, push_history, push_shape, push_track, sample_steps,
 };
 use super::{FEATURES, MODES, Proposals};
-use crate::data::synth::DT;
+use crate::data::common::DT;
 
 /// One rolled-out hypothesis: positions, headings and speeds at steps 1..=T.
 pub(super) struct Rollout {

@@ -1,6 +1,6 @@
 //! The lanes backbone (`--backbone lanes`, the default): proposals that follow the lane graph.
 //!
-//! 1. The state now (`kinematics::estimate`) and the lanes the agent may be on (`routes::
+//! 1. The state now (`state_estimate::estimate`) and the lanes the agent may be on (`routes::
 //!    start_lanes`: near it, heading its way, fitting its last two seconds).
 //! 2. Every route from there through successors (straight on, turns) and lane changes where the
 //!    map has a neighbour, long enough for the horizon, with a prior (`routes::routes`).
@@ -20,12 +20,12 @@ use glam::DVec2;
 
 use super::features::{RouteFacts, SceneFacts, lane_features};
 use super::kinematic::{hypotheses, probabilities};
-use super::kinematics::{Kinematics, history_features};
 use super::profiles::{Profile, STANDING, Track, roll};
 use super::routes::{Route, routes, start_lanes};
+use super::state_estimate::{Kinematics, history_features};
 use super::{FEATURES, MODES, Proposals};
+use crate::data::common::DT;
 use crate::data::lane_graph::LaneGraph;
-use crate::data::synth::DT;
 
 /// One candidate future.
 pub(super) struct Candidate {

@@ -13,18 +13,20 @@
 mod curve;
 mod features;
 mod kinematic;
-mod kinematics;
 mod lanes;
 mod profiles;
 mod routes;
+mod state_estimate;
 
 use std::fmt;
 use std::str::FromStr;
 
 pub use kinematic::propose as propose_kinematic;
-pub use kinematics::{Kinematics, estimate};
+pub use state_estimate::{Kinematics, estimate};
 
+use super::common::SynthConfig;
 use super::lane_graph::LaneGraph;
+use crate::model::ModelConfig;
 
 /// Proposals per scene.
 pub const MODES: usize = 6;
@@ -40,6 +42,25 @@ pub struct Proposals {
     pub embed: Vec<f32>,
     /// `[K]`, sums to 1.
     pub prob: Vec<f32>,
+}
+
+/// The horizon presets' model lives here, beside the backbone whose D and K it uses.
+impl SynthConfig {
+    /// The model the shipped weights of this preset have: D = 128 backbone features for K = 6
+    /// modes, this preset's T and N, I = 5 iterations, 8 heads, radii 2-10 m with decay 0.8.
+    pub fn model_config(&self) -> ModelConfig {
+        ModelConfig {
+            embed_dim: FEATURES,
+            segments: self.segments,
+            future_steps: self.future_steps,
+            iterations: 5,
+            num_heads: 8,
+            r_lo: 2.0,
+            r_hi: 10.0,
+            radius_decay: 0.8,
+            num_modes: Some(MODES),
+        }
+    }
 }
 
 /// Which built-in backbone proposes.

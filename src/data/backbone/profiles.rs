@@ -10,7 +10,7 @@ use glam::DVec2;
 
 use super::curve::Curve;
 use super::routes::Route;
-use crate::data::synth::DT;
+use crate::data::common::DT;
 
 /// The kinds of speed profile, in feature order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -8,8 +8,8 @@
 use glam::DVec2;
 
 use super::curve::Curve;
+use crate::data::common::{Turn, wrap_angle};
 use crate::data::lane_graph::{GraphLane, LaneGraph};
-use crate::data::synth::{Turn, wrap_angle};
 
 /// Lanes farther than this from the agent are not start lanes (metres).
 const START_DISTANCE: f64 = 3.5;

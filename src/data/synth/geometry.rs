@@ -5,6 +5,8 @@
 
 use glam::DVec2;
 
+use crate::data::common::wrap_angle;
+
 /// Spacing of the dense samples every construction works on (metres).
 pub const DENSE_STEP: f64 = 0.5;
 
@@ -16,18 +18,6 @@ pub fn direction(theta: f64) -> DVec2 {
 /// Angle of `v` (atan2).
 pub fn angle_of(v: DVec2) -> f64 {
     libm::atan2(v.y, v.x)
-}
-
-/// `a` wrapped into (-pi, pi].
-pub fn wrap_angle(a: f64) -> f64 {
-    let two_pi = 2.0 * std::f64::consts::PI;
-    let mut x = a % two_pi;
-    if x <= -std::f64::consts::PI {
-        x += two_pi;
-    } else if x > std::f64::consts::PI {
-        x -= two_pi;
-    }
-    x
 }
 
 /// `v` rotated by +90 degrees (the left normal of a direction).

@@ -12,7 +12,9 @@
 
 use glam::DVec2;
 
-use super::geometry::{ReferenceLine, Stretch, angle_of, bezier, direction, resample, wrap_angle};
+use super::geometry::{ReferenceLine, Stretch, angle_of, bezier, direction, resample};
+use crate::data::common::Turn;
+use crate::data::common::wrap_angle;
 use crate::rng::StableRng;
 
 /// What kind of place the map is.
@@ -33,14 +35,6 @@ impl MapKind {
             Self::TJunction => "T intersection",
         }
     }
-}
-
-/// `lane_turn_direction` values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Turn {
-    None = 0,
-    Left = 1,
-    Right = 2,
 }
 
 /// One lane segment.

@@ -13,10 +13,12 @@
 use glam::DVec2;
 
 use super::SynthConfig;
-use super::driver::{DT, Noise, Sample, SpeedPlan, StopPlan, Style, drive, safe_speed};
 use super::geometry::{Path, Rotation};
-use super::map::{Chain, Map, MapKind, Turn, build, chain_points};
-use crate::data::lane_graph::{LaneGraph, from_synth_map};
+use super::map::{Chain, Map, MapKind, build, chain_points};
+use super::map_graph::from_synth_map;
+use super::simulated_driver::{Noise, Sample, SpeedPlan, StopPlan, Style, drive, safe_speed};
+use crate::data::common::{DT, Turn, wrap_angle};
+use crate::data::lane_graph::LaneGraph;
 use crate::rng::StableRng;
 use crate::scene::LanePoints;
 
@@ -356,7 +358,7 @@ fn assemble(
             .map(|s| to_agent(s.position))
             .collect(),
         origin: [origin.x, origin.y],
-        heading: super::geometry::wrap_angle(now.heading + psi),
+        heading: wrap_angle(now.heading + psi),
         lanes,
         graph: from_synth_map(map, now.position, now.heading, crop, controls),
         map_pose: ([now.position.x, now.position.y], now.heading),

@@ -3,7 +3,7 @@
 //! now; from them speed, longitudinal and lateral acceleration and yaw rate (`a_lat / speed`);
 //! and the 16 history features every proposal's embedding starts with.
 
-use crate::data::synth::DT;
+use crate::data::common::DT;
 
 /// What the history says about the agent now (agent frame, SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -126,7 +126,7 @@ pub(super) fn history_features(history: &[[f64; 2]], valid: &[bool], k: &Kinemat
         0.0
     };
     let turned = if libm::hypot(q[0] - p[0], q[1] - p[1]) > 1.0 {
-        crate::data::synth::wrap_angle(k.direction - past)
+        crate::data::common::wrap_angle(k.direction - past)
     } else {
         0.0
     };

@@ -13,9 +13,8 @@
 use glam::DVec2;
 
 use super::geometry::{Path, direction, left_normal};
+use crate::data::common::DT;
 
-/// Time step (s): 10 Hz.
-pub const DT: f64 = 0.1;
 /// The strongest braking any driver applies (m/s^2).
 pub const HARD_BRAKE: f64 = 6.0;
 /// Largest lateral offset from the lane centre (m).
