@@ -12,11 +12,13 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use smartrefine::cpu::CpuBackend;
-use smartrefine::geometry::{LaneIndex, anchor, neighbours, neighbours_into, path_length, to_scene_frame};
-use smartrefine::rng::StableRng;
 use smartrefine::fused::FusedCpuBackend;
+use smartrefine::geometry::{
+    LaneIndex, anchor, neighbours, neighbours_into, path_length, to_scene_frame,
+};
 use smartrefine::gpu::{AdapterRequirement, GpuBackend};
 use smartrefine::model::Weights;
+use smartrefine::rng::StableRng;
 use smartrefine::scene::{SceneBatch, read_batch};
 use smartrefine::schedule::{Backend, Policy, refine};
 

@@ -101,9 +101,11 @@ pub fn batch_to_py(py: Python<'_>, batch: SceneBatch) -> PyResult<Bound<'_, PyDi
         let array = match column {
             Column::F32(v) => to_numpy(py, v.to_vec(), &shape)?,
             Column::U8(v) => to_numpy(py, v.to_vec(), &shape)?,
-            Column::Offsets(v) => {
-                to_numpy(py, v.iter().map(|&o| o as i64).collect::<Vec<i64>>(), &shape)?
-            }
+            Column::Offsets(v) => to_numpy(
+                py,
+                v.iter().map(|&o| o as i64).collect::<Vec<i64>>(),
+                &shape,
+            )?,
         };
         dict.set_item(spec.name, array)?;
     }

@@ -69,7 +69,9 @@ impl Engine {
         device: &str,
         metadata: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let device: Device = device.parse().map_err(|e: smartrefine::ParseError| value_error(e.to_string()))?;
+        let device: Device = device
+            .parse()
+            .map_err(|e: smartrefine::ParseError| value_error(e.to_string()))?;
         let weights = load_weights(weights, metadata)?;
         let config = weights.config.clone();
         let parameters = weights.parameter_count();
@@ -164,9 +166,13 @@ impl Engine {
             threshold: threshold as f32,
             max_iterations,
             fixed,
-            reduce: score_reduce.parse::<ScoreReduce>().map_err(|e| value_error(e.to_string()))?,
+            reduce: score_reduce
+                .parse::<ScoreReduce>()
+                .map_err(|e| value_error(e.to_string()))?,
             budget: budget.map(|b| b as f32),
-            split: budget_split.parse::<BudgetSplit>().map_err(|e| value_error(e.to_string()))?,
+            split: budget_split
+                .parse::<BudgetSplit>()
+                .map_err(|e| value_error(e.to_string()))?,
         };
         let batch = batch_from_py(scenes)?;
         let out = py.detach(|| {

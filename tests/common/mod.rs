@@ -16,6 +16,11 @@ pub const RTOL: f32 = 1e-4;
 
 pub const CASES: [&str; 3] = ["argo1", "av2", "bench32"];
 
+/// A path inside the repository.
+pub fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
 pub fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures")
@@ -262,7 +267,11 @@ pub fn refine_on_cpu(
 /// agents (summing to its scene count) become one scene each, whose map is the group's lane
 /// points together. Every agent keeps its own frame, proposals and embeddings.
 pub fn grouped(batch: &SceneBatch, sizes: &[usize]) -> SceneBatch {
-    assert_eq!(sizes.iter().sum::<usize>(), batch.scenes(), "sizes cover the batch");
+    assert_eq!(
+        sizes.iter().sum::<usize>(),
+        batch.scenes(),
+        "sizes cover the batch"
+    );
     let mut out = batch.clone();
     out.lanes = Default::default();
     out.lane_offsets = vec![0];

@@ -3,12 +3,10 @@
 //! row for row), the same as the library on the whole batch; a chunk that fails leaves nothing
 //! behind; a budget holds in every chunk.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::*;
+use crate::common::*;
 use parquet::file::reader::{FileReader, SerializedFileReader};
 use smartrefine::data::synth::SynthConfig;
 use smartrefine::data::synthetic_set;
@@ -18,13 +16,6 @@ use smartrefine::scene::{RefineOutput, SceneFile, chunk_ranges, read_batch, writ
 use smartrefine::schedule::Policy;
 
 const BIN: &str = env!("CARGO_BIN_EXE_smartrefine");
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("streaming-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn run(args: &[&str]) -> (i32, String, String) {
     let o = Command::new(BIN).args(args).output().unwrap();

@@ -1,9 +1,9 @@
 //! The CPU reference path against the official model's outputs (tests/fixtures, made by running
 //! the official code): fixed iterations, adaptive stopping, batch independence.
 
-mod common;
+use crate::common;
 
-use common::*;
+use crate::common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::schedule::{Policy, refine};
 

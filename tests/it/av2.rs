@@ -5,8 +5,8 @@
 //!
 //! Reference values were read independently with pandas / pyarrow (tests/data/README.md).
 
-mod common;
-use common::{refine_on_cpu, scratch, smartrefine};
+use crate::common;
+use crate::common::{refine_on_cpu, scratch, smartrefine};
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -918,7 +918,7 @@ fn history_only_scenes_refine_and_submit_but_do_not_score() {
 
 #[test]
 fn demo_draws_real_scenes_over_their_maps() {
-    let dir = scratch("demo");
+    let dir = scratch("av2-demo");
     let (ok, out, err) = smartrefine(&[
         "demo",
         "--av2",

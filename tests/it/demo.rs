@@ -2,8 +2,8 @@
 //! `refine` take as it is, and `demo` prints its tables and writes every picture; the demo's
 //! Fig. 4 points for capped adaptive runs equal real capped runs.
 
-mod common;
-use common::{refine_on_cpu, scratch, smartrefine};
+use crate::common;
+use crate::common::{refine_on_cpu, scratch, smartrefine};
 
 use std::path::PathBuf;
 

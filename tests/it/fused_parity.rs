@@ -1,9 +1,9 @@
 //! The fused CPU path against the reference path and the official outputs, for every
 //! instruction set this processor runs.
 
-mod common;
+use crate::common;
 
-use common::*;
+use crate::common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::fused::{FusedCpuBackend, Isa};
 use smartrefine::schedule::{Policy, ScoreReduce, refine};

@@ -1,11 +1,11 @@
 //! Parity with the official outputs on batches the engine was not developed on: denser synthetic
 //! scenes and the segment counts N = 1, 3, 5, 6 (tests/fixtures/unseen/README.md).
 
-mod common;
-mod gpu_common;
+use crate::common;
+use crate::gpu_common;
 
-use common::*;
-use gpu_common::gpu_backend;
+use crate::common::*;
+use crate::gpu_common::gpu_backend;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::fused::FusedCpuBackend;
 use smartrefine::model::Weights;

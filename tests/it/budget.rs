@@ -7,12 +7,12 @@
 //! The rule is checked against the per-scene states of fixed runs on the same path: a scene's
 //! scores and logits after i iterations do not depend on the schedule or the batch around it.
 
-mod common;
-mod gpu_common;
+use crate::common;
+use crate::gpu_common;
 
 use std::sync::Arc;
 
-use common::*;
+use crate::common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::fused::FusedCpuBackend;
 use smartrefine::metrics::{probabilities, softmax};

@@ -1,12 +1,12 @@
 //! Bad input: every case exits with code 2 and one line naming the file, the tensor and the
 //! problem, and leaves no output behind (an existing output file stays as it was).
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::*;
+use crate::common::*;
 use safetensors::Dtype;
 
 const BIN: &str = env!("CARGO_BIN_EXE_smartrefine");
@@ -385,7 +385,7 @@ fn a_negative_or_non_finite_budget_is_refused() {
 
 #[test]
 fn a_budget_bounds_the_iterations_refine_reports() {
-    let dir = scratch("budget");
+    let dir = scratch("cli-budget");
     let out = dir.join("out.safetensors");
     let r = refine_with(
         &["--budget", "1.5", "--fixed", "--score-reduce", "top"],

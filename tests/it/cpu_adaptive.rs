@@ -3,9 +3,9 @@
 //! every score reduction (top and weighted weigh the modes by the batch's probabilities before
 //! refinement - uniform in the fixtures - and by the softmax of the iteration's logits after).
 
-mod common;
+use crate::common;
 
-use common::*;
+use crate::common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::metrics::softmax;
 use smartrefine::scene::RefineOutput;

@@ -1,9 +1,9 @@
 //! Weight files: configuration inferred from shapes, official checkpoint prefixes, and errors
 //! that name the tensor and both shapes.
 
-mod common;
+use crate::common;
 
-use common::*;
+use crate::common::*;
 use smartrefine::model::Weights;
 
 #[test]
