@@ -1,4 +1,4 @@
-// Anchors and radii (MODEL.md iteration steps 1-3) for every (active scene, mode, segment), in
+// Anchors and radii (docs/model.md iteration steps 1-3) for every (active scene, mode, segment), in
 // f32 as the reference forms them: path length from the origin, radius clamp(factor * L, r_lo,
 // r_hi), anchor = scene-frame point at step (s+1) T/N - 1, heading from the step reaching it
 // (kept as cos/sin). One invocation per (active scene, mode). Dispatcher: src/gpu/anchors.rs.

@@ -1,4 +1,4 @@
-// Retrieval, context encoding and cross-attention for one segment block (MODEL.md iteration
+// Retrieval, context encoding and cross-attention for one segment block (docs/model.md iteration
 // step 3, up to `m`), fused: one workgroup per (mode, active scene) anchor.
 //   1. Prologue (lane = channel): xn = norm1(x), q = lin_q(xn), the per-head folded key
 //      kq_h = W_k_h^T q_h / sqrt(d) (so keys are never formed: q.(W_k n + b_k) differs from

@@ -1,4 +1,4 @@
-// Retrieval, context encoding and cross-attention for one segment block (MODEL.md iteration
+// Retrieval, context encoding and cross-attention for one segment block (docs/model.md iteration
 // step 3), one invocation per neighbour: the kernel for adapters that run invocations as lanes
 // of CPU vector registers (software adapters), where a load that differs per invocation costs
 // more than the multiply-adds it feeds. One workgroup (= one subgroup of SUBGROUP_WIDTH invocations) per

@@ -1,4 +1,4 @@
-// End of an iteration (MODEL.md iteration steps 4 and 6) per (mode, active scene), one
+// End of an iteration (docs/model.md iteration steps 4 and 6) per (mode, active scene), one
 // invocation per channel: the logit pi = MLP_pi(x + pos_embed[i+1]), the score GRU step
 // h = GRU(x, h), and the quality score q = (tanh(MLP_q(h + pos_embed[i+1])) + 1) / 2; the scores
 // and a copy of the logits are written compactly, [A, K] each, for the scheduler to read back.

@@ -1,4 +1,4 @@
-// Step 0 (MODEL.md): e0 = fc_encoder(embed) per (scene, mode); x = e0; the score GRU's first
+// Step 0 (docs/model.md): e0 = fc_encoder(embed) per (scene, mode); x = e0; the score GRU's first
 // state h = GRU(e0, 0); the initial quality score q0 = (tanh(MLP_q(h + pos_embed[0])) + 1) / 2.
 // Workgroup (mode, scene), one invocation per channel. Dispatcher: src/gpu/start.rs.
 

@@ -1,4 +1,4 @@
-// The rest of a segment block and its decoders (MODEL.md iteration step 3, after `m`), one
+// The rest of a segment block and its decoders (docs/model.md iteration step 3, after `m`), one
 // workgroup per (mode, active scene), one invocation per channel:
 //   g = sigmoid(lin_ih(m) + lin_hh(xn)), u = m + g (lin_self(xn) - m), x += out_proj(u),
 //   x += ff_out(ReLU(ff_in(norm2(x)))); then from x + pos_embed[i+1] the offsets `loc` and the

@@ -1,4 +1,4 @@
-//! One segment block for one mode (MODEL.md iteration step 3): encode each retrieved lane point
+//! One segment block for one mode (docs/model.md iteration step 3): encode each retrieved lane point
 //! in the anchor frame, attend to them from the mode's query, and update the mode's state.
 
 use crate::geometry::{Anchor, rotate_into};

@@ -1,4 +1,4 @@
-//! The CPU reference path: MODEL.md op by op, in f64 activations, one scene per task on all
+//! The CPU reference path: docs/model.md op by op, in f64 activations, one scene per task on all
 //! cores. It is the yardstick every faster path is checked against.
 
 mod backend;

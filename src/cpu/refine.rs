@@ -1,5 +1,5 @@
-//! One scene's refinement state and its steps: the initial score (MODEL.md step 0) and one
-//! iteration (steps 1-6), in the order MODEL.md gives them.
+//! One scene's refinement state and its steps: the initial score (docs/model.md step 0) and one
+//! iteration (steps 1-6), in the order docs/model.md gives them.
 
 use super::encoder::{AnchorContext, attention, update};
 use crate::geometry::{Anchor, anchor, neighbours, path_length, to_scene_frame};

@@ -38,7 +38,7 @@ pub struct CpuTrace<'a> {
 }
 
 impl<'a> CpuTrace<'a> {
-    /// Starts every scene (MODEL.md step 0); also returns the initial scores `[S, K]`.
+    /// Starts every scene (docs/model.md step 0); also returns the initial scores `[S, K]`.
     pub fn start(
         weights: &'a Weights,
         batch: &'a SceneBatch,

@@ -1,5 +1,5 @@
 //! The geometry every compute path shares: frames, anchors, radii and radius retrieval
-//! (MODEL.md, "Frames" and iteration steps 1-3), and the per-scene spatial index that answers
+//! (docs/model.md, "Frames" and iteration steps 1-3), and the per-scene spatial index that answers
 //! retrieval exactly as the linear scan does (`lane_index`). Retrieval is decided in f32 exactly
 //! as the official code decides it: trajectories stay f32, the scene-frame transform and every
 //! distance are f32, the test is a strict `<`.

@@ -3,7 +3,7 @@
 //! is the exact f32 of the file): on a software adapter a literal costs nothing, while a
 //! per-invocation load from a buffer costs more than the multiply-adds that use it. Generates:
 //!
-//! - per neighbour: n_j from its inputs in the anchor frame (MODEL.md step 3): the two
+//! - per neighbour: n_j from its inputs in the anchor frame (docs/model.md step 3): the two
 //!   lane-point MLPs, the categorical embeddings, the aggregation LayerNorm, ReLU, Linear and
 //!   LayerNorm, in the order the tiled kernel sums them; then the per-head logits `kq_h . n_j`
 //!   and one online-softmax step of the invocation's running sums;

@@ -1,5 +1,5 @@
 //! Dispatcher of `shaders/start.wgsl`: compress the backbone embeddings, start the score GRU and
-//! score the proposals, for every scene of the batch (MODEL.md step 0).
+//! score the proposals, for every scene of the batch (docs/model.md step 0).
 
 use bytemuck::{Pod, Zeroable};
 

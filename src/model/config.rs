@@ -1,5 +1,5 @@
 //! The model's sizes and hyper-parameters, and the index and radius rules that follow from them
-//! (MODEL.md, "Sizes and names" and "Iteration").
+//! (docs/model.md, "Sizes and names" and "Iteration").
 
 /// Hidden width of every layer of the refinement model (fixed by the official code).
 pub const HIDDEN: usize = 64;

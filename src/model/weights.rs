@@ -313,7 +313,7 @@ fn read_param(
     Ok(tensor.data)
 }
 
-/// D, N, T and I from the shapes (MODEL.md) and the hyper-parameters from the metadata.
+/// D, N, T and I from the shapes (docs/model.md) and the hyper-parameters from the metadata.
 fn infer_config(
     file: &dyn TensorSource,
     names: &BTreeMap<&str, &str>,

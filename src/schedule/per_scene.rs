@@ -125,7 +125,7 @@ pub trait SceneKernel: Send {
     fn scratch(&self) -> Self::Scratch;
     /// Prepares what every agent of `batch` shares (per-scene data such as lane indices).
     fn prepare(&self, batch: &SceneBatch) -> Self::Shared;
-    /// MODEL.md step 0 for scene `s`: its state and its K initial scores.
+    /// docs/model.md step 0 for scene `s`: its state and its K initial scores.
     fn start_scene(
         &self,
         batch: &SceneBatch,

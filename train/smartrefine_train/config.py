@@ -1,5 +1,5 @@
 """Sizes and hyper-parameters of the refinement model, and the index and radius rules that follow
-from them (MODEL.md, "Sizes and names" and "Iteration")."""
+from them (docs/model.md, "Sizes and names" and "Iteration")."""
 
 from __future__ import annotations
 
@@ -79,7 +79,7 @@ class RefineConfig:
 
     @staticmethod
     def from_state_dict(state: dict, metadata: dict | None = None, **overrides) -> "RefineConfig":
-        """Sizes from the weight shapes (MODEL.md), hyper-parameters from string metadata."""
+        """Sizes from the weight shapes (docs/model.md), hyper-parameters from string metadata."""
         metadata = metadata or {}
 
         def need(name):

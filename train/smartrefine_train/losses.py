@@ -1,4 +1,4 @@
-"""The official training loss (MODEL.md, "Training"), per batch:
+"""The official training loss (docs/model.md, "Training"), per batch:
 
     loss = mean_i NLL_i + mean_i CE_i + 0.01 * mean_{i=0..I} L1_i
 

@@ -1,4 +1,4 @@
-"""The SmartRefine refinement model (MODEL.md) in PyTorch, batched over scenes without a graph
+"""The SmartRefine refinement model (docs/model.md) in PyTorch, batched over scenes without a graph
 library. Parameter names equal the official `TargetRegion` names, so official checkpoints load
 into it and its state_dict loads into the engine.
 

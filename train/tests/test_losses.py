@@ -1,4 +1,4 @@
-"""The training loss against a scene-by-scene transcription of MODEL.md's "Training" text, its
+"""The training loss against a scene-by-scene transcription of docs/model.md's "Training" text, its
 use of gt_valid, and a short overfit that must lower it."""
 
 import math
