@@ -1,5 +1,5 @@
 //! The README's Rust example: refine a scene batch on the CPU with the default adaptive policy
-//! (Algorithm 1); print the mean iterations per scene and minFDE before and after.
+//! (Algorithm 1); print the mean iterations and minFDE before and after.
 //! `cargo run --release --example refine -- [WEIGHTS SCENES]`, by default the eight
 //! Argoverse-1-shaped fixture scenes and their weights from tests/fixtures.
 
@@ -20,8 +20,8 @@ fn main() -> Result<(), smartrefine::Error> {
     let refined = engine.refine(&scenes, &policy)?;
     let before = evaluate(&scenes, &scenes.traj, None)?.min_fde;
     let after = evaluate(&scenes, &refined.traj, Some(&refined.pi))?.min_fde;
-    let mean = refined.iterations.iter().sum::<i32>() as f64 / scenes.scenes() as f64;
-    println!("{}: {mean:.2} iterations per scene", engine.describe());
+    let mean = refined.iterations.iter().sum::<i32>() as f64 / refined.iterations.len() as f64;
+    println!("{}: {mean:.2} iterations on average", engine.describe());
     println!("minFDE {before:.3} -> {after:.3} m");
     Ok(())
 }
