@@ -5,13 +5,10 @@
 
 use std::path::PathBuf;
 
-use smartrefine::engine::{Device, Engine};
 use smartrefine::metrics::evaluate;
-use smartrefine::model::Weights;
-use smartrefine::scene::read_batch;
-use smartrefine::schedule::Policy;
+use smartrefine::{Device, Engine, Error, Policy, Weights, read_batch};
 
-fn main() -> Result<(), smartrefine::Error> {
+fn main() -> Result<(), Error> {
     let [weights, scenes] = weights_and_scenes();
     let weights = Weights::load(&weights)?;
     let scenes = read_batch(&scenes)?;
