@@ -205,7 +205,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     print_legend();
     println!(
         "budget B: at most B iterations per scene on average over each batch of 128 scenes \
-         (README, \"Adaptive refinement\")."
+         (docs/scheduling.md)."
     );
     println!(
         "\nminFDE against mean iterations (the paper's Fig. 4): minFDE (mean iterations) of each \

@@ -90,8 +90,8 @@ pub struct PolicyArgs {
     /// refines the lowest-scored running scenes its share of the budget pays for.
     #[arg(long, allow_negative_numbers = true)]
     pub budget: Option<f32>,
-    /// How a budget is shared out over the rounds: paced, even or greedy (README, "Adaptive
-    /// refinement").
+    /// How a budget is shared out over the rounds: paced, even or greedy
+    /// (docs/scheduling.md).
     #[arg(long, default_value_t = DEFAULT_SPLIT)]
     pub budget_split: BudgetSplit,
 }

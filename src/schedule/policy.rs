@@ -23,7 +23,7 @@ pub enum ScoreReduce {
 /// and the demo all read it. The maximum over modes: a scene is skipped or stops as soon as one of
 /// its modes scores above the threshold. Chosen on validation scenes (seed 3, both horizons, the
 /// shipped `-lanes` weights), where it reached the lowest adaptive minFDE with the fewest
-/// iterations of the five reductions (README, "Choosing the defaults").
+/// iterations of the five reductions (docs/results.md, "Choosing the defaults").
 pub const DEFAULT_REDUCE: ScoreReduce = ScoreReduce::Max;
 
 impl Default for ScoreReduce {
@@ -101,7 +101,7 @@ impl fmt::Display for ScoreReduce {
 
 /// How a round of a budgeted run sizes its share of the remaining budget: it refines at most
 /// `floor(R / divisor)` scenes (at least one while R >= 1), R the remaining scene-iterations.
-/// The default, `Greedy`, was picked by measurement (README, "Adaptive refinement";
+/// The default, `Greedy`, was picked by measurement (docs/scheduling.md;
 /// `scripts/budget-sweep.sh`): with the shipped weights it matched fixed B iterations, the
 /// others lost 0.02-0.7 m of minFDE.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -169,7 +169,7 @@ impl fmt::Display for BudgetSplit {
 }
 
 /// The engine's default adaptive threshold: the paper's 0.5. The numbers it was kept on are in the
-/// README ("Choosing the defaults").
+/// docs/results.md ("Choosing the defaults").
 pub const DEFAULT_THRESHOLD: f32 = 0.5;
 
 /// The refinement schedule of a run.

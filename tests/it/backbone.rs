@@ -138,7 +138,7 @@ fn accuracy_on_a_fixed_set_is_in_its_measured_band() {
 #[test]
 fn the_lanes_backbone_is_far_ahead_of_the_kinematic_one() {
     // Measured on seed 2024, 400 scenes: argo1 0.706 m against 1.632 m, av2 2.429 m against
-    // 6.542 m (the README's backbone table has a held-out set).
+    // 6.542 m (docs/synthetic.md's backbone table has a held-out set).
     for config in [SynthConfig::ARGO1, SynthConfig::AV2] {
         let fde = |backbone| {
             let set = synthetic_set_with(config, 400, 2024, backbone, &mut |_| {});

@@ -14,6 +14,7 @@ mod cli_errors;
 mod cpu_adaptive;
 mod cpu_parity;
 mod demo;
+mod docs;
 mod fused_parity;
 mod multi_agent;
 mod shipped_weights;

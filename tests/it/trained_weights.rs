@@ -4,7 +4,7 @@
 //!
 //! - `-lanes` (the default, behind the strong lanes backbone): the goals where this set
 //!   meets them, and the measured value with a little slack where it does not (each bound in
-//!   `ARGO1_LANES` / `AV2_LANES` says which; the README's "Goals" reports them on 1,000 held-out
+//!   `ARGO1_LANES` / `AV2_LANES` says which; docs/results.md's "Goals" reports them on 1,000 held-out
 //!   scenes of seed 41);
 //! - `-synth` (behind the kinematic backbone): five fixed iterations cut minFDE by at least 20%
 //!   (measured: argo1 1.8905 -> 1.3174 m, av2 7.1101 -> 4.7928 m).
