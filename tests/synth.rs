@@ -5,7 +5,8 @@ use glam::DVec2;
 use smartrefine::data::backbone::Backbone;
 use smartrefine::data::synth::map::{Lane, Map, build};
 use smartrefine::data::synth::{
-    DT, LANE_RADIUS, MapKind, SynthConfig, Turn, generate_scenes, wrap_angle,
+    AgentCount, DT, LANE_RADIUS, MapKind, SynthConfig, Turn, VEHICLE_LENGTH, generate_scenes,
+    generate_traffic, wrap_angle,
 };
 use smartrefine::data::{scene_batch, synthetic_set};
 use smartrefine::rng::StableRng;
@@ -336,5 +337,138 @@ fn a_batch_with_history_survives_its_file_and_selection() {
     assert!(
         broken.validate().is_err(),
         "a history of the wrong size is refused"
+    );
+}
+
+// Scenes of several agents whose drivers interact (`synth --agents`).
+
+fn traffic(count: u64, agents: &str) -> Vec<smartrefine::data::synth::TrafficScene> {
+    let agents: AgentCount = agents.parse().unwrap();
+    (0..count)
+        .map(|i| generate_traffic(SynthConfig::AV2, 3, i, agents))
+        .collect()
+}
+
+fn distance(p: [f64; 2], q: [f64; 2]) -> f64 {
+    (p[0] - q[0]).hypot(p[1] - q[1])
+}
+
+#[test]
+fn a_follower_never_passes_through_its_leader() {
+    let scenes = traffic(150, "8");
+    let (mut follows, mut closest) = (0, f64::INFINITY);
+    for scene in &scenes {
+        for (i, a) in scene.agents.iter().enumerate() {
+            // Each run of steps behind one leader: from a gap (the leader ahead, bumper to
+            // bumper) the gap never closes, so the follower never reaches or passes it. A run
+            // may begin without a gap where a vehicle cuts in from a merging lane.
+            let mut t = 0;
+            while t < a.log.len() {
+                let Some((j, first)) = a.log[t].leader else {
+                    t += 1;
+                    continue;
+                };
+                assert_ne!(i, j);
+                let end = (t..a.log.len())
+                    .find(|&u| a.log[u].leader.is_none_or(|(k, _)| k != j))
+                    .unwrap_or(a.log.len());
+                if first > 0.0 {
+                    follows += usize::from(first < 15.0);
+                    for u in t..end {
+                        let gap = a.log[u].leader.unwrap().1;
+                        assert!(
+                            gap > 0.0,
+                            "agent {i} closed up on {j} to {gap} m at step {u}"
+                        );
+                    }
+                }
+                t = end;
+            }
+            for b in &scene.agents[i + 1..] {
+                for (p, q) in a.track.iter().zip(&b.track) {
+                    closest = closest.min(distance(*p, *q));
+                }
+            }
+        }
+    }
+    assert!(follows > 40, "runs behind a leader within 15 m: {follows}");
+    // No two agents of the ground truth ever within the collision distance of the av2 metric.
+    assert!(closest > 1.0, "two agents came within {closest} m");
+}
+
+#[test]
+fn a_yielding_vehicle_waits_for_the_one_with_the_right_of_way() {
+    let scenes = traffic(150, "8");
+    let (mut episodes, mut stood) = (0, 0);
+    for scene in &scenes {
+        for (i, a) in scene.agents.iter().enumerate() {
+            let mut t = 0;
+            while t < a.log.len() {
+                let Some((j, _)) = a.log[t].yielding_to else {
+                    t += 1;
+                    continue;
+                };
+                // An episode: the steps it gives way to j.
+                let end = (t..a.log.len())
+                    .find(|&u| a.log[u].yielding_to.is_none_or(|(k, _)| k != j))
+                    .unwrap_or(a.log.len());
+                if end - t >= 20 {
+                    episodes += 1;
+                    // It does not pass where it waits while it waits.
+                    let (last, wait_at) = (
+                        a.log[end - 1].station,
+                        a.log[end - 1].yielding_to.unwrap().1,
+                    );
+                    assert!(
+                        last <= wait_at + 1.0,
+                        "passed its wait point by {}",
+                        last - wait_at
+                    );
+                    let speed = |u: usize| distance(a.track[u], a.track[u - 1]) / DT;
+                    stood += usize::from((t + 1..end).any(|u| speed(u) < 0.2));
+                    // The vehicle with the right of way never waits for this one meanwhile.
+                    let other = &scene.agents[j].log;
+                    assert!((t..end).all(|u| other[u].yielding_to.is_none_or(|(k, _)| k != i)));
+                }
+                t = end;
+            }
+        }
+    }
+    assert!(episodes > 100, "yield episodes of 2 s or more: {episodes}");
+    assert!(
+        stood * 2 > episodes,
+        "{stood} of {episodes} came to a standstill"
+    );
+}
+
+#[test]
+fn traffic_scenes_are_deterministic_per_seed() {
+    let fingerprint = |scenes: &[smartrefine::data::synth::TrafficScene]| {
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        for s in scenes {
+            for a in &s.agents {
+                for p in a.history.iter().chain(&a.future) {
+                    for v in p {
+                        h = (h ^ v.to_bits()).wrapping_mul(0x100_0000_01b3);
+                    }
+                }
+            }
+        }
+        h
+    };
+    let a = traffic(12, "1-12");
+    let b = traffic(12, "1-12");
+    assert_eq!(fingerprint(&a), fingerprint(&b));
+    let counts: Vec<usize> = a.iter().map(|s| s.agents.len()).collect();
+    assert!(counts.iter().all(|&n| (1..=12).contains(&n)), "{counts:?}");
+    assert!(
+        counts.iter().any(|&n| n != counts[0]),
+        "a range draws counts: {counts:?}"
+    );
+    // The scene's map is the one-agent scene's of that index.
+    assert!(
+        a.iter()
+            .zip(0..)
+            .all(|(s, i)| s.kind == smartrefine::data::synth::scene_map(3, i).kind)
     );
 }

@@ -1,6 +1,7 @@
 //! Synthetic driving scenes: procedural maps (`map`), a simulated driver (`simulated_driver`)
 //! and the scene they make together (`scene`), for the two horizons the engine serves; the lane
-//! graph a synthetic map gives the backbone (`map_graph`).
+//! graph a synthetic map gives the backbone (`map_graph`); scenes of several agents whose
+//! drivers interact (`traffic` drives them, `traffic_scene` places and records them).
 //!
 //! Every scene is drawn from its own stream of a value-stable generator keyed by the set's seed,
 //! so a set is the same on every platform, whatever the thread count, and scene `i` of a set does
@@ -12,6 +13,8 @@ mod map_graph;
 mod scene;
 pub mod set;
 mod simulated_driver;
+mod traffic;
+mod traffic_scene;
 
 use std::ops::Range;
 
@@ -22,6 +25,8 @@ pub use map::{Map, MapKind};
 pub use map_graph::from_synth_map;
 pub use scene::{Behaviour, LANE_RADIUS, SynthScene, generate, scene_map};
 pub use simulated_driver::{HARD_BRAKE, MAX_DRIFT};
+pub use traffic::{StepLog, VEHICLE_LENGTH};
+pub use traffic_scene::{AgentCount, TrafficAgent, TrafficScene, generate_traffic};
 
 /// Scenes `0..count` of the set drawn with `seed`, generated in parallel.
 pub fn generate_scenes(config: SynthConfig, count: usize, seed: u64) -> Vec<SynthScene> {

@@ -58,20 +58,20 @@ pub struct SynthScene {
 }
 
 /// The lanes a route runs on.
-struct Route {
-    path: Path,
+pub(super) struct Route {
+    pub(super) path: Path,
     /// Stop line station, when the route's approach is controlled.
-    stop_line: Option<f64>,
+    pub(super) stop_line: Option<f64>,
     /// Station of the point where the route leaves its approach (the stop line) on any map.
-    approach_end: Option<f64>,
-    turn: Turn,
+    pub(super) approach_end: Option<f64>,
+    pub(super) turn: Turn,
     /// Length of the connector through the intersection.
-    connector: f64,
+    pub(super) connector: f64,
 }
 
 impl Route {
     /// The route's turn if the agent is on its connector at some step of `future`.
-    fn turn_during(&self, future: &[Sample], offset: f64) -> Turn {
+    pub(super) fn turn_during(&self, future: &[Sample], offset: f64) -> Turn {
         let Some(end) = self.approach_end else {
             return Turn::None;
         };
@@ -81,7 +81,7 @@ impl Route {
     }
 }
 
-fn route(map: &Map, chain: &Chain, exit: Option<usize>) -> Route {
+pub(super) fn route(map: &Map, chain: &Chain, exit: Option<usize>) -> Route {
     let mut points = chain_points(&map.lanes, &chain.segments);
     let approach = super::geometry::polyline_length(&points);
     let mut turn = Turn::None;
@@ -102,7 +102,7 @@ fn route(map: &Map, chain: &Chain, exit: Option<usize>) -> Route {
     }
 }
 
-fn pick_exit(rng: &mut StableRng, chain: &Chain) -> Option<usize> {
+pub(super) fn pick_exit(rng: &mut StableRng, chain: &Chain) -> Option<usize> {
     if chain.exits.is_empty() {
         return None;
     }
@@ -115,7 +115,7 @@ fn pick_exit(rng: &mut StableRng, chain: &Chain) -> Option<usize> {
     Some(rng.weighted(&weights))
 }
 
-fn style(rng: &mut StableRng) -> Style {
+pub(super) fn style(rng: &mut StableRng) -> Style {
     Style {
         a_max: rng.uniform(1.2, 3.0),
         b_comfort: rng.uniform(1.5, 3.0),
@@ -130,7 +130,7 @@ fn style(rng: &mut StableRng) -> Style {
 
 /// Desired speeds over `duration` seconds: a cruise speed, random changes (about one every
 /// 12 s) and, sometimes, a hard brake to near standstill and back.
-fn speed_plan(rng: &mut StableRng, limit: f64, duration: f64) -> SpeedPlan {
+pub(super) fn speed_plan(rng: &mut StableRng, limit: f64, duration: f64) -> SpeedPlan {
     let mut changes = vec![(0.0, limit * rng.uniform(0.7, 1.05))];
     let mut t = 0.0;
     loop {
@@ -156,12 +156,12 @@ fn speed_plan(rng: &mut StableRng, limit: f64, duration: f64) -> SpeedPlan {
     SpeedPlan { changes }
 }
 
-fn kind_is_road(kind: MapKind) -> bool {
+pub(super) fn kind_is_road(kind: MapKind) -> bool {
     matches!(kind, MapKind::StraightRoad | MapKind::CurvedRoad)
 }
 
 /// The map kind and the map: the first draws of a scene's stream.
-fn draw_map(rng: &mut StableRng) -> Map {
+pub(super) fn draw_map(rng: &mut StableRng) -> Map {
     let kind = rng.weighted(&[
         (MapKind::StraightRoad, 0.15),
         (MapKind::CurvedRoad, 0.2),

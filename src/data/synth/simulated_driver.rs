@@ -93,6 +93,7 @@ enum StopState {
 
 /// Drives `path` from station `start` at speed `v0` for `steps` steps (the first sample is the
 /// start).
+#[allow(clippy::too_many_arguments)]
 pub fn drive(
     path: &Path,
     start: f64,
@@ -103,58 +104,134 @@ pub fn drive(
     stop: Option<StopPlan>,
     noise: &Noise,
 ) -> Vec<Sample> {
-    let (mut s, mut v, mut a) = (start, v0, 0.0f64);
-    let (mut drift, mut drift_slope) = (0.0f64, 0.0f64);
-    let mut disturbance = 0.0f64;
-    let decay = libm::exp(-DT);
-    let mut state = if stop.is_some() {
-        StopState::Approaching
-    } else {
-        StopState::Done
-    };
+    let mut vehicle = Vehicle::new(start, v0, stop);
     let mut out = Vec::with_capacity(steps);
     for step in 0..steps {
-        let time = step as f64 * DT;
-        let base = path.position(s);
-        let heading = path.heading(s);
-        out.push(Sample {
-            position: base + left_normal(direction(heading)) * drift,
-            heading: heading + libm::atan(drift_slope),
-            speed: v,
-            station: s,
-            stopped: matches!(state, StopState::Waiting { .. }),
-        });
+        out.push(vehicle.sample(path));
+        vehicle.advance(path, step, style, plan, noise, &Ahead::default());
+    }
+    out
+}
 
-        disturbance = disturbance * decay
+/// What other vehicles demand of a driver at one step: the acceleration that keeps its gap to
+/// the vehicle ahead (the car-following law), and points where it must stop (metres ahead) to
+/// give way.
+#[derive(Debug, Clone, Default)]
+pub struct Ahead {
+    pub follow: Option<f64>,
+    pub stops: Vec<f64>,
+}
+
+/// One vehicle's state between steps, advanced one step at a time (`drive` runs it alone; the
+/// multi-agent traffic runs several, each told what the others demand).
+#[derive(Debug, Clone)]
+pub struct Vehicle {
+    pub s: f64,
+    pub v: f64,
+    pub a: f64,
+    drift: f64,
+    drift_slope: f64,
+    disturbance: f64,
+    state: StopState,
+    stop: Option<StopPlan>,
+}
+
+impl Vehicle {
+    pub fn new(start: f64, v0: f64, stop: Option<StopPlan>) -> Self {
+        Self {
+            s: start,
+            v: v0,
+            a: 0.0,
+            drift: 0.0,
+            drift_slope: 0.0,
+            disturbance: 0.0,
+            state: if stop.is_some() {
+                StopState::Approaching
+            } else {
+                StopState::Done
+            },
+            stop,
+        }
+    }
+
+    /// The vehicle now on `path`.
+    pub fn sample(&self, path: &Path) -> Sample {
+        let base = path.position(self.s);
+        let heading = path.heading(self.s);
+        Sample {
+            position: base + left_normal(direction(heading)) * self.drift,
+            heading: heading + libm::atan(self.drift_slope),
+            speed: self.v,
+            station: self.s,
+            stopped: matches!(self.state, StopState::Waiting { .. }),
+        }
+    }
+
+    /// Moves onto `path` (a lane change from the current one) at station `s`, keeping speed and
+    /// drift, with the traffic control `stop` of the new path.
+    pub fn switch(&mut self, s: f64, stop: Option<StopPlan>) {
+        self.s = s;
+        if self.state == StopState::Approaching || stop.is_none() {
+            self.state = if stop.is_some() {
+                StopState::Approaching
+            } else {
+                StopState::Done
+            };
+        }
+        self.stop = stop;
+    }
+
+    /// One step of 0.1 s after step `step`: the stop state, the longitudinal controller under the
+    /// limits of the path and of `ahead`, and the lateral drift.
+    pub fn advance(
+        &mut self,
+        path: &Path,
+        step: usize,
+        style: &Style,
+        plan: &SpeedPlan,
+        noise: &Noise,
+        ahead: &Ahead,
+    ) {
+        let decay = libm::exp(-DT);
+        let time = step as f64 * DT;
+        let (s, v) = (self.s, self.v);
+        self.disturbance = self.disturbance * decay
             + style.accel_noise * libm::sqrt(1.0 - decay * decay) * noise.accel[step];
-        if let (Some(plan), StopState::Approaching) = (stop, state) {
+        if let (Some(plan), StopState::Approaching) = (self.stop, self.state) {
             let to_go = plan.station - s;
             if to_go < 2.0 && v < 0.3 {
-                state = StopState::Waiting { since: time };
+                self.state = StopState::Waiting { since: time };
             } else if to_go < -2.0 {
-                state = StopState::Done;
+                self.state = StopState::Done;
             }
         }
-        if let (Some(plan), StopState::Waiting { since }) = (stop, state) {
+        if let (Some(plan), StopState::Waiting { since }) = (self.stop, self.state) {
             if time - since >= plan.dwell {
-                state = StopState::Done;
+                self.state = StopState::Done;
             } else {
-                v = 0.0;
-                a = 0.0;
-                continue;
+                self.v = 0.0;
+                self.a = 0.0;
+                return;
             }
         }
 
-        let stop_line = match (stop, state) {
+        let stop_line = match (self.stop, self.state) {
             (Some(plan), StopState::Approaching) => Some(plan.station),
             _ => None,
         };
         let cruise = style.gain * (plan.at(time) - v);
-        let command = (cruise.min(constraint(path, s, v, style, stop_line)) + disturbance)
-            .clamp(-HARD_BRAKE, style.a_max);
+        let mut limit = constraint(path, s, v, style, stop_line);
+        for &distance in &ahead.stops {
+            limit = limit.min(stop_demand(v, distance, style));
+        }
+        if let Some(follow) = ahead.follow {
+            limit = limit.min(follow);
+        }
+        let command = (cruise.min(limit) + self.disturbance).clamp(-HARD_BRAKE, style.a_max);
         // Braking may build up twice as fast as acceleration.
-        let change = (command - a).clamp(-2.0 * style.jerk * DT, style.jerk * DT);
-        a = (a + change).clamp(-HARD_BRAKE, style.a_max);
+        let change = (command - self.a).clamp(-2.0 * style.jerk * DT, style.jerk * DT);
+        let mut a = (self.a + change).clamp(-HARD_BRAKE, style.a_max);
+        let mut v = v;
         let ds = if v + a * DT < 0.0 {
             let travelled = if a < 0.0 { v * v / (-2.0 * a) } else { 0.0 };
             v = 0.0;
@@ -165,20 +242,37 @@ pub fn drive(
             v += a * DT;
             travelled
         };
-        s += ds;
+        self.s += ds;
+        self.v = v;
+        self.a = a;
 
         // Lateral drift: x'' = -x / L^2 - 2 x' / L + sigma * white noise, in distance.
         let l = style.drift_length;
         let sigma = style.drift * 2.0 / libm::sqrt(l * l * l);
-        drift_slope += (-drift / (l * l) - 2.0 * drift_slope / l) * ds
+        self.drift_slope += (-self.drift / (l * l) - 2.0 * self.drift_slope / l) * ds
             + sigma * libm::sqrt(ds) * noise.lateral[step];
-        drift += drift_slope * ds;
-        if drift.abs() > MAX_DRIFT {
-            drift = drift.clamp(-MAX_DRIFT, MAX_DRIFT);
-            drift_slope = 0.0;
+        self.drift += self.drift_slope * ds;
+        if self.drift.abs() > MAX_DRIFT {
+            self.drift = self.drift.clamp(-MAX_DRIFT, MAX_DRIFT);
+            self.drift_slope = 0.0;
         }
     }
-    out
+}
+
+/// The acceleration that stops `distance` metres ahead from speed `v` (as for a stop line): none
+/// while gentler than 0.8 of the comfortable braking, unless within 2 m.
+fn stop_demand(v: f64, distance: f64, style: &Style) -> f64 {
+    let distance = distance.max(0.0);
+    let required = if distance < 0.3 {
+        v / DT
+    } else {
+        v * v / (2.0 * distance)
+    };
+    if required > 0.8 * style.b_comfort || distance < 2.0 {
+        -required
+    } else {
+        f64::INFINITY
+    }
 }
 
 /// Points ahead the driver must pass slower than it goes: `(distance, speed)` for every curve
