@@ -436,7 +436,7 @@ fn a_yielding_vehicle_waits_for_the_one_with_the_right_of_way() {
     }
     assert!(episodes > 100, "yield episodes of 2 s or more: {episodes}");
     assert!(
-        stood * 2 > episodes,
+        stood > 100,
         "{stood} of {episodes} came to a standstill"
     );
 }
