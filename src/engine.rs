@@ -76,7 +76,10 @@ impl fmt::Debug for Engine {
         f.debug_struct("Engine")
             .field("device", &self.describe())
             .field("config", &self.weights.config)
-            .field("threads", &self.pool.as_ref().map(|p| p.current_num_threads()))
+            .field(
+                "threads",
+                &self.pool.as_ref().map(|p| p.current_num_threads()),
+            )
             .finish()
     }
 }

@@ -52,7 +52,10 @@ fn agents_sharing_a_map_equal_one_agent_scenes_on_every_cpu_path() {
             assert_same(&format!("{device} {name}"), &a, &b);
             if name == "budget 2" {
                 let spent: i32 = a.iterations.iter().sum();
-                assert!(spent <= 64, "a budget of 2 spends at most 2 x 32 agent-iterations");
+                assert!(
+                    spent <= 64,
+                    "a budget of 2 spends at most 2 x 32 agent-iterations"
+                );
             }
         }
     }

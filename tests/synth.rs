@@ -435,10 +435,7 @@ fn a_yielding_vehicle_waits_for_the_one_with_the_right_of_way() {
         }
     }
     assert!(episodes > 100, "yield episodes of 2 s or more: {episodes}");
-    assert!(
-        stood > 100,
-        "{stood} of {episodes} came to a standstill"
-    );
+    assert!(stood > 100, "{stood} of {episodes} came to a standstill");
 }
 
 #[test]
@@ -471,4 +468,53 @@ fn traffic_scenes_are_deterministic_per_seed() {
             .zip(0..)
             .all(|(s, i)| s.kind == smartrefine::data::synth::scene_map(3, i).kind)
     );
+}
+
+#[test]
+fn synth_agents_makes_a_multi_agent_batch_with_each_agents_own_proposals() {
+    let agents: AgentCount = "2-6".parse().unwrap();
+    let set = smartrefine::data::traffic_set(
+        SynthConfig::ARGO1,
+        6,
+        5,
+        agents,
+        Backbone::Lanes,
+        &mut |_| {},
+    );
+    let b = &set.batch;
+    b.validate().unwrap();
+    assert_eq!(b.scenes(), 6);
+    let total: usize = set.scenes.iter().map(|s| s.agents.len()).sum();
+    assert_eq!(b.agents(), total);
+    for (s, scene) in set.scenes.iter().enumerate() {
+        assert_eq!(b.agent_range(s).len(), scene.agents.len());
+        assert_eq!(
+            b.lane_range(s).len(),
+            scene.lanes.len(),
+            "lane points once per scene"
+        );
+    }
+    // Each agent's proposals are the backbone's for its own history and graph alone.
+    let (k, t) = (b.modes, b.steps);
+    let a = b.agent_range(3).start + 1;
+    let agent = &set.scenes[3].agents[1];
+    let h: Vec<f32> = agent
+        .history
+        .iter()
+        .flat_map(|p| [p[0] as f32, p[1] as f32])
+        .collect();
+    let own =
+        smartrefine::data::backbone::propose_stored(Backbone::Lanes, &h, None, &agent.graph, t);
+    assert_eq!(&b.traj[a * k * t * 2..(a + 1) * k * t * 2], &own.traj[..]);
+    // The file keeps the agents.
+    let path = std::env::temp_dir().join("smartrefine-traffic-set.safetensors");
+    write_batch(b, &path).unwrap();
+    assert_eq!(&read_batch(&path).unwrap(), b);
+    let _ = std::fs::remove_file(path);
+    // The joint metrics read the batch: the backbone's proposals against the ground truth.
+    let mut joint = smartrefine::metrics::JointSum::default();
+    joint.add_batch(b, &b.traj, None).unwrap();
+    let m = joint.metrics();
+    assert_eq!((m.scenes, m.agents), (6, total));
+    assert!(m.avg_min_fde > 0.0 && m.avg_min_fde >= m.avg_min_ade);
 }

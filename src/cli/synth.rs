@@ -8,8 +8,8 @@ use std::time::Instant;
 use clap::Args;
 use smartrefine::Result;
 use smartrefine::data::backbone::Backbone;
-use smartrefine::data::synth::SynthConfig;
-use smartrefine::data::synthetic_set_with;
+use smartrefine::data::synth::{AgentCount, SynthConfig};
+use smartrefine::data::{synthetic_set_with, traffic_set};
 use smartrefine::demo::bar;
 use smartrefine::scene::write_batch;
 
@@ -28,6 +28,11 @@ pub struct SynthArgs {
     /// (ignores the map).
     #[arg(long, default_value_t = Backbone::Lanes)]
     backbone: Backbone,
+    /// Agents per scene, N or a range MIN-MAX drawn per scene: several drivers on one map who
+    /// follow, give way and wait for gaps, each with its own proposals (a multi-agent batch).
+    /// Without it, one agent per scene (a batch without `agent_offsets`).
+    #[arg(long)]
+    agents: Option<AgentCount>,
     /// Output scene batch (safetensors); written only when the run succeeds.
     #[arg(long)]
     out: PathBuf,
@@ -40,29 +45,56 @@ pub fn run(args: SynthArgs) -> Result<()> {
         args.scenes as u64,
         "generating scenes",
     );
-    let set = synthetic_set_with(
-        args.config,
-        args.scenes,
-        args.seed,
-        args.backbone,
-        &mut |n| progress.set_position(n as u64),
-    );
+    let mut report = |n: usize| progress.set_position(n as u64);
+    let batch = match args.agents {
+        None => {
+            let set = synthetic_set_with(
+                args.config,
+                args.scenes,
+                args.seed,
+                args.backbone,
+                &mut report,
+            );
+            set.batch
+        }
+        Some(agents) => {
+            let c = args.config;
+            traffic_set(
+                c,
+                args.scenes,
+                args.seed,
+                agents,
+                args.backbone,
+                &mut report,
+            )
+            .batch
+        }
+    };
     progress.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
-    write_batch(&set.batch, &args.out)?;
+    write_batch(&batch, &args.out)?;
     let c = args.config;
+    let agents = if args.agents.is_some() {
+        format!(
+            ", {} agents ({:.0} agents/s)",
+            batch.agents(),
+            batch.agents() as f64 / seconds.max(1e-9)
+        )
+    } else {
+        String::new()
+    };
     println!(
-        "{} scenes ({c}: H = {}, T = {}, K = {}, D = {}, {} backbone), {:.0} lane points per \
-         scene, generated in {:.2} s ({:.0} scenes/s) -> {}",
-        set.batch.scenes(),
+        "{} scenes ({c}: H = {}, T = {}, K = {}, D = {}, {} backbone){agents}, {:.0} lane points \
+         per scene, generated in {:.2} s ({:.0} scenes/s) -> {}",
+        batch.scenes(),
         c.history_steps,
         c.future_steps,
-        set.batch.modes,
-        set.batch.embed_dim,
+        batch.modes,
+        batch.embed_dim,
         args.backbone,
-        set.batch.lanes.len() as f64 / set.batch.scenes().max(1) as f64,
+        batch.lanes.len() as f64 / batch.scenes().max(1) as f64,
         seconds,
-        set.batch.scenes() as f64 / seconds.max(1e-9),
+        batch.scenes() as f64 / seconds.max(1e-9),
         args.out.display()
     );
     Ok(())

@@ -1,8 +1,8 @@
 //! One segment block for one mode (MODEL.md iteration step 3): encode each retrieved lane point
 //! in the anchor frame, attend to them from the mode's query, and update the mode's state.
 
-use crate::geometry::{Anchor, rotate_into};
 use super::ops::{add, layer_norm, linear, mlp, relu, sigmoid, widen};
+use crate::geometry::{Anchor, rotate_into};
 use crate::model::{HIDDEN, SegmentBlock};
 use crate::scene::LanePoints;
 

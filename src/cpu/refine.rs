@@ -2,8 +2,8 @@
 //! iteration (steps 1-6), in the order MODEL.md gives them.
 
 use super::encoder::{AnchorContext, attention, update};
-use crate::geometry::{Anchor, anchor, neighbours, path_length, to_scene_frame};
 use super::ops::{add, elu, gru_cell, linear, mlp, widen};
+use crate::geometry::{Anchor, anchor, neighbours, path_length, to_scene_frame};
 use crate::model::{HIDDEN, Weights};
 use crate::scene::SceneBatch;
 

@@ -35,6 +35,30 @@ pub fn build_batch(
     backbone: Backbone,
     metadata: &[(&str, String)],
 ) -> SceneBatch {
+    build(scenes, None, steps, backbone, metadata)
+}
+
+/// A multi-agent batch: `agents` of every scene in order, scene s owning agents
+/// `agent_offsets[s]..agent_offsets[s + 1]` (at least one each), whose lane points are those
+/// of its first agent's `lanes` (the scene's, stored once); each agent gets the backbone's
+/// proposals for itself alone. As `build_batch` otherwise.
+pub fn build_multi_agent_batch(
+    agents: &[SceneInput],
+    agent_offsets: &[usize],
+    steps: usize,
+    backbone: Backbone,
+    metadata: &[(&str, String)],
+) -> SceneBatch {
+    build(agents, Some(agent_offsets), steps, backbone, metadata)
+}
+
+fn build(
+    scenes: &[SceneInput],
+    agent_offsets: Option<&[usize]>,
+    steps: usize,
+    backbone: Backbone,
+    metadata: &[(&str, String)],
+) -> SceneBatch {
     let t = steps;
     let mut batch = SceneBatch::empty(MODES, t, FEATURES);
     let histories: Vec<Vec<f32>> = scenes
@@ -55,14 +79,17 @@ pub fn build_batch(
     let mut gt = Vec::new();
     let mut gt_valid = Vec::new();
     let mut prob = Vec::with_capacity(scenes.len() * MODES);
-    for (scene, p) in scenes.iter().zip(&proposals) {
+    for (a, (scene, p)) in scenes.iter().zip(&proposals).enumerate() {
         batch.traj.extend_from_slice(&p.traj);
         batch.embed.extend_from_slice(&p.embed);
         prob.extend_from_slice(&p.prob);
         batch.agent_origin.push(scene.origin);
         batch.agent_heading.push(scene.heading);
-        batch.lanes.extend_from(scene.lanes, 0..scene.lanes.len());
-        batch.lane_offsets.push(batch.lanes.len());
+        // Lane points once per scene: with its first agent.
+        if agent_offsets.is_none_or(|o| o.binary_search(&a).is_ok()) {
+            batch.lanes.extend_from(scene.lanes, 0..scene.lanes.len());
+            batch.lane_offsets.push(batch.lanes.len());
+        }
         if !any_future {
             continue;
         }
@@ -86,6 +113,7 @@ pub fn build_batch(
     }
     batch.prob = Some(prob);
     batch.history = Some(histories.concat());
+    batch.agent_offsets = agent_offsets.map(<[usize]>::to_vec);
     if !scenes.is_empty() && scenes.iter().all(|s| s.identity.is_some()) {
         batch.ids = Some(scenes.iter().filter_map(|s| s.identity.clone()).collect());
     }

@@ -12,4 +12,7 @@ pub mod common;
 pub mod lane_graph;
 pub mod synth;
 
-pub use synth::set::{SynthSet, scene_batch, synthetic_set, synthetic_set_with};
+pub use synth::set::{
+    SynthSet, TrafficSet, scene_batch, synthetic_set, synthetic_set_with, traffic_batch,
+    traffic_set,
+};

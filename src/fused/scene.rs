@@ -6,8 +6,8 @@ use super::kernels::{W, layer_norm_row, relu};
 use super::simd::Simd;
 use super::tile::elu_scales;
 use super::weights::FusedWeights;
-use crate::geometry::{LaneIndex, anchor, path_length, to_scene_frame};
 use crate::cpu::refine::MIN_SCALE;
+use crate::geometry::{LaneIndex, anchor, path_length, to_scene_frame};
 use crate::model::ModelConfig;
 use crate::scene::SceneBatch;
 

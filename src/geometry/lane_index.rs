@@ -26,7 +26,11 @@ impl LaneIndex {
     /// The index of `positions` (one scene's points, finite) with cells `cell` metres wide
     /// (positive; the largest radius the model retrieves with).
     pub fn new(positions: &[[f32; 2]], cell: f32) -> Self {
-        let cell = if cell.is_finite() && cell > 0.0 { cell } else { 1.0 };
+        let cell = if cell.is_finite() && cell > 0.0 {
+            cell
+        } else {
+            1.0
+        };
         let mut min = [f32::INFINITY; 2];
         let mut max = [f32::NEG_INFINITY; 2];
         for p in positions {
@@ -50,7 +54,12 @@ impl LaneIndex {
         let mut order: Vec<(u64, u32)> = positions
             .iter()
             .enumerate()
-            .map(|(j, p)| (index.key(index.row_of(p[1]), index.column_of(p[0])), j as u32))
+            .map(|(j, p)| {
+                (
+                    index.key(index.row_of(p[1]), index.column_of(p[0])),
+                    j as u32,
+                )
+            })
             .collect();
         order.sort_unstable();
         index.keys = order.iter().map(|&(key, _)| key).collect();
@@ -99,7 +108,10 @@ impl LaneIndex {
             self.column_of(centre[0] - reach).min(last),
             self.column_of(centre[0] + reach).min(last),
         );
-        let (r0, r1) = (self.row_of(centre[1] - reach), self.row_of(centre[1] + reach));
+        let (r0, r1) = (
+            self.row_of(centre[1] - reach),
+            self.row_of(centre[1] + reach),
+        );
         for row in r0..=r1 {
             let (lo, hi) = (self.key(row, c0), self.key(row, c1));
             let start = self.keys.partition_point(|&k| k < lo);
@@ -122,11 +134,7 @@ impl LaneIndex {
 /// `floor((v - min) / cell)`, clamped to at least 0 (and below 2^31, far past any map).
 fn cell_of(v: f32, min: f32, cell: f32) -> u64 {
     let c = ((v - min) / cell).floor();
-    if c > 0.0 {
-        (c as u64).min(1 << 31)
-    } else {
-        0
-    }
+    if c > 0.0 { (c as u64).min(1 << 31) } else { 0 }
 }
 
 #[cfg(test)]
@@ -145,7 +153,11 @@ mod tests {
         let mut got = Vec::new();
         for &(centre, radius) in queries {
             index.neighbours_into(positions, centre, radius, 7, &mut got);
-            assert_eq!(got, scan(positions, centre, radius), "{centre:?} r {radius}");
+            assert_eq!(
+                got,
+                scan(positions, centre, radius),
+                "{centre:?} r {radius}"
+            );
         }
     }
 
@@ -156,12 +168,20 @@ mod tests {
             let n = [0, 1, 5, 200, 2_000][scene % 5];
             let span = [1.0, 30.0, 300.0][scene % 3];
             let positions: Vec<[f32; 2]> = (0..n)
-                .map(|_| [rng.uniform(-span, span) as f32, rng.uniform(-span, span) as f32])
+                .map(|_| {
+                    [
+                        rng.uniform(-span, span) as f32,
+                        rng.uniform(-span, span) as f32,
+                    ]
+                })
                 .collect();
             let queries: Vec<([f32; 2], f32)> = (0..200)
                 .map(|_| {
                     let wide = span * 1.2;
-                    let c = [rng.uniform(-wide, wide) as f32, rng.uniform(-wide, wide) as f32];
+                    let c = [
+                        rng.uniform(-wide, wide) as f32,
+                        rng.uniform(-wide, wide) as f32,
+                    ];
                     (c, rng.uniform(0.5, 12.0) as f32)
                 })
                 .collect();
@@ -175,15 +195,31 @@ mod tests {
         let grid: Vec<[f32; 2]> = (0..21)
             .flat_map(|i| (0..21).map(move |j| [i as f32 * 5.0, j as f32 * 5.0]))
             .collect();
-        let at_radius = [([50.0, 50.0], 10.0), ([50.0, 50.0], 5.0), ([0.0, 0.0], 10.0)];
+        let at_radius = [
+            ([50.0, 50.0], 10.0),
+            ([50.0, 50.0], 5.0),
+            ([0.0, 0.0], 10.0),
+        ];
         check(&grid, 10.0, &at_radius);
         // Every point in one cell; empty cells around them.
         let one_cell = vec![[3.0, 3.0], [3.5, 3.2], [3.1, 3.9], [3.0, 3.0]];
-        check(&one_cell, 10.0, &[([3.0, 3.0], 0.6), ([100.0, 100.0], 5.0), ([3.2, 3.2], 2.0)]);
+        check(
+            &one_cell,
+            10.0,
+            &[([3.0, 3.0], 0.6), ([100.0, 100.0], 5.0), ([3.2, 3.2], 2.0)],
+        );
         // A radius larger than the map, and larger than a cell.
         check(&grid, 10.0, &[([50.0, 50.0], 500.0), ([-40.0, 7.0], 80.0)]);
         // Far from the map; degenerate radii.
-        check(&grid, 10.0, &[([1e6, -1e6], 10.0), ([50.0, 50.0], 0.0), ([50.0, 50.0], -1.0)]);
+        check(
+            &grid,
+            10.0,
+            &[
+                ([1e6, -1e6], 10.0),
+                ([50.0, 50.0], 0.0),
+                ([50.0, 50.0], -1.0),
+            ],
+        );
         check(&[], 10.0, &[([0.0, 0.0], 10.0)]);
     }
 }

@@ -22,8 +22,9 @@
 //! its valid steps; an agent with no valid step takes no part (in errors nor in collisions), and a
 //! scene with no such agent is not counted. Collisions compare predictions only, at every step.
 
-use super::per_agent::MISS_THRESHOLD;
+use super::per_agent::{MISS_THRESHOLD, probabilities};
 use crate::error::{Error, Result};
+use crate::scene::SceneBatch;
 
 /// Two agents of one world collide when closer than this at the same step (metres).
 pub const COLLISION_THRESHOLD: f64 = 1.0;
@@ -57,7 +58,11 @@ impl JointInput<'_> {
     /// Every array's length against `agent_offsets`, K and T.
     fn check(&self) -> Result<()> {
         let bad = |tensor: &str, problem: String| {
-            Err(Error::Input(format!("joint metrics: `{tensor}` {problem}")))
+            Err(Error::Tensor {
+                input: "joint metrics".into(),
+                tensor: tensor.into(),
+                problem,
+            })
         };
         let offsets = self.agent_offsets;
         if offsets.first() != Some(&0) {
@@ -245,6 +250,42 @@ impl JointSum {
             self.collided += j.collided;
         }
         Ok(())
+    }
+
+    /// Adds the scenes of `batch` with predictions `traj` `[A, K, T, 2]` and mode logits `pi`
+    /// `[A, K]` (None: the batch's own proposals and probabilities), as the per-agent
+    /// `MetricsSum::add` takes them; a batch without `agent_offsets` is one agent per scene.
+    pub fn add_batch(
+        &mut self,
+        batch: &SceneBatch,
+        traj: &[f32],
+        pi: Option<&[f32]>,
+    ) -> Result<()> {
+        let Some(gt) = batch.gt.as_deref() else {
+            return Err(Error::Input(
+                "the scene batch has no ground truth (`gt`), so there is nothing to score".into(),
+            ));
+        };
+        let one_each: Vec<usize>;
+        let agent_offsets = match batch.agent_offsets.as_deref() {
+            Some(offsets) => offsets,
+            None => {
+                one_each = (0..=batch.agents()).collect();
+                &one_each
+            }
+        };
+        let prob = probabilities(batch, pi);
+        self.add(&JointInput {
+            modes: batch.modes,
+            steps: batch.steps,
+            agent_offsets,
+            traj,
+            prob: &prob,
+            gt,
+            gt_valid: batch.gt_valid.as_deref(),
+            agent_origin: &batch.agent_origin,
+            agent_heading: &batch.agent_heading,
+        })
     }
 
     /// The averages over every scene (and agent) added.

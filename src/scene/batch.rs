@@ -298,7 +298,10 @@ impl SceneBatch {
                         None => Ok(()),
                         Some(i) => Err(TensorProblem::new(
                             name,
-                            format!("element {i} is {} at a valid step; values must be finite", v[i]),
+                            format!(
+                                "element {i} is {} at a valid step; values must be finite",
+                                v[i]
+                            ),
                         )),
                     }
                 }
@@ -354,10 +357,7 @@ impl SceneBatch {
     /// in that order. A multi-agent batch stays one; a one-agent batch stays without
     /// `agent_offsets`.
     pub fn select(&self, selected: &[usize]) -> SceneBatch {
-        let agents: Vec<usize> = selected
-            .iter()
-            .flat_map(|&s| self.agent_range(s))
-            .collect();
+        let agents: Vec<usize> = selected.iter().flat_map(|&s| self.agent_range(s)).collect();
         let (k, t, d) = (self.modes, self.steps, self.embed_dim);
         let pick = |data: &[f32], per: usize| -> Vec<f32> {
             agents
@@ -464,10 +464,7 @@ pub(super) fn check_offsets(
         ));
     }
     if offsets.last() != Some(&count) {
-        let problem = format!(
-            "ends at {:?}, but there are {rows}",
-            offsets.last()
-        );
+        let problem = format!("ends at {:?}, but there are {rows}", offsets.last());
         return Err(TensorProblem::new(name, problem));
     }
     Ok(())

@@ -67,13 +67,15 @@ pub fn batch_from_tensors(file: &dyn TensorSource) -> Result<SceneBatch, FileErr
     };
     let ids = match file.metadata().get(SCENE_IDS_KEY) {
         None => None,
-        Some(text) => Some(ids_from_json(text, sizes.agents).map_err(|problem| {
-            FileError::Metadata {
-                path: label.clone(),
-                key: SCENE_IDS_KEY.into(),
-                problem,
-            }
-        })?),
+        Some(text) => {
+            Some(
+                ids_from_json(text, sizes.agents).map_err(|problem| FileError::Metadata {
+                    path: label.clone(),
+                    key: SCENE_IDS_KEY.into(),
+                    problem,
+                })?,
+            )
+        }
     };
     let batch = SceneBatch {
         modes: sizes.modes,

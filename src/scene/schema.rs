@@ -120,36 +120,141 @@ const fn spec(
 /// Every tensor of a scene batch, in file order. Sizes are bound from the first tensor (in this
 /// order) that has them, except S, which `agent_offsets` gives (A without it).
 pub const SCHEMA: &[TensorSpec] = &[
-    spec(TRAJ, Dtype::F32, &[A, K, T, TWO], Per::Agent, true, Values::Finite,
-        "the backbone's K proposals of each agent, agent frame"),
-    spec(EMBED, Dtype::F32, &[A, K, D], Per::Agent, true, Values::Finite,
-        "the backbone's per-mode embeddings"),
-    spec(AGENT_ORIGIN, Dtype::F32, &[A, TWO], Per::Agent, true, Values::Finite,
-        "the agent's position now, scene frame"),
-    spec(AGENT_HEADING, Dtype::F32, &[A], Per::Agent, true, Values::Finite,
-        "the agent's heading now (rad), scene frame"),
-    spec(LANE_POSITIONS, Dtype::F32, &[L, TWO], Per::LanePoint, true, Values::Finite,
-        "lane centerline points of every scene, scene frame"),
-    spec(LANE_VECTORS, Dtype::F32, &[L, TWO], Per::LanePoint, true, Values::Finite,
-        "next point minus this point"),
-    spec(LANE_IS_INTERSECTION, Dtype::U8, &[L], Per::LanePoint, true, Values::Flag(1),
-        "0 or 1"),
-    spec(LANE_TURN_DIRECTION, Dtype::U8, &[L], Per::LanePoint, true, Values::Flag(2),
-        "0 none, 1 left, 2 right"),
-    spec(LANE_TRAFFIC_CONTROL, Dtype::U8, &[L], Per::LanePoint, true, Values::Flag(1),
-        "0 or 1"),
-    spec(LANE_OFFSETS, Dtype::I64, &[S1], Per::Batch, true, Values::Offsets(Per::LanePoint),
-        "scene s owns lane points lane_offsets[s]..lane_offsets[s + 1]"),
-    spec(AGENT_OFFSETS, Dtype::I64, &[S1], Per::Batch, false, Values::StrictOffsets(Per::Agent),
-        "scene s owns agents agent_offsets[s]..agent_offsets[s + 1]; absent: one agent per scene"),
-    spec(GT, Dtype::F32, &[A, T, TWO], Per::Agent, false, Values::FiniteWhereValid,
-        "ground-truth future, agent frame"),
-    spec(GT_VALID, Dtype::U8, &[A, T], Per::Agent, false, Values::Flag(1),
-        "1 where gt holds a real observation (needs gt)"),
-    spec(PROB, Dtype::F32, &[A, K], Per::Agent, false, Values::NonNegative,
-        "the backbone's mode probabilities"),
-    spec(HISTORY, Dtype::F32, &[A, H, TWO], Per::Agent, false, Values::Finite,
-        "the observed past, agent frame, the last step now (not read by refinement)"),
+    spec(
+        TRAJ,
+        Dtype::F32,
+        &[A, K, T, TWO],
+        Per::Agent,
+        true,
+        Values::Finite,
+        "the backbone's K proposals of each agent, agent frame",
+    ),
+    spec(
+        EMBED,
+        Dtype::F32,
+        &[A, K, D],
+        Per::Agent,
+        true,
+        Values::Finite,
+        "the backbone's per-mode embeddings",
+    ),
+    spec(
+        AGENT_ORIGIN,
+        Dtype::F32,
+        &[A, TWO],
+        Per::Agent,
+        true,
+        Values::Finite,
+        "the agent's position now, scene frame",
+    ),
+    spec(
+        AGENT_HEADING,
+        Dtype::F32,
+        &[A],
+        Per::Agent,
+        true,
+        Values::Finite,
+        "the agent's heading now (rad), scene frame",
+    ),
+    spec(
+        LANE_POSITIONS,
+        Dtype::F32,
+        &[L, TWO],
+        Per::LanePoint,
+        true,
+        Values::Finite,
+        "lane centerline points of every scene, scene frame",
+    ),
+    spec(
+        LANE_VECTORS,
+        Dtype::F32,
+        &[L, TWO],
+        Per::LanePoint,
+        true,
+        Values::Finite,
+        "next point minus this point",
+    ),
+    spec(
+        LANE_IS_INTERSECTION,
+        Dtype::U8,
+        &[L],
+        Per::LanePoint,
+        true,
+        Values::Flag(1),
+        "0 or 1",
+    ),
+    spec(
+        LANE_TURN_DIRECTION,
+        Dtype::U8,
+        &[L],
+        Per::LanePoint,
+        true,
+        Values::Flag(2),
+        "0 none, 1 left, 2 right",
+    ),
+    spec(
+        LANE_TRAFFIC_CONTROL,
+        Dtype::U8,
+        &[L],
+        Per::LanePoint,
+        true,
+        Values::Flag(1),
+        "0 or 1",
+    ),
+    spec(
+        LANE_OFFSETS,
+        Dtype::I64,
+        &[S1],
+        Per::Batch,
+        true,
+        Values::Offsets(Per::LanePoint),
+        "scene s owns lane points lane_offsets[s]..lane_offsets[s + 1]",
+    ),
+    spec(
+        AGENT_OFFSETS,
+        Dtype::I64,
+        &[S1],
+        Per::Batch,
+        false,
+        Values::StrictOffsets(Per::Agent),
+        "scene s owns agents agent_offsets[s]..agent_offsets[s + 1]; absent: one agent per scene",
+    ),
+    spec(
+        GT,
+        Dtype::F32,
+        &[A, T, TWO],
+        Per::Agent,
+        false,
+        Values::FiniteWhereValid,
+        "ground-truth future, agent frame",
+    ),
+    spec(
+        GT_VALID,
+        Dtype::U8,
+        &[A, T],
+        Per::Agent,
+        false,
+        Values::Flag(1),
+        "1 where gt holds a real observation (needs gt)",
+    ),
+    spec(
+        PROB,
+        Dtype::F32,
+        &[A, K],
+        Per::Agent,
+        false,
+        Values::NonNegative,
+        "the backbone's mode probabilities",
+    ),
+    spec(
+        HISTORY,
+        Dtype::F32,
+        &[A, H, TWO],
+        Per::Agent,
+        false,
+        Values::Finite,
+        "the observed past, agent frame, the last step now (not read by refinement)",
+    ),
 ];
 
 /// The spec of the tensor `name`, if the layout has one.
@@ -234,7 +339,10 @@ pub fn bind_sizes(shapes: &BTreeMap<&str, Vec<usize>>) -> Result<Sizes, TensorPr
             let sizes = sizes_of(bound, scenes_from_offsets);
             TensorProblem::new(
                 spec.name,
-                format!("shape {shape:?}, expected {}", shape_text(spec, &sizes, bound)),
+                format!(
+                    "shape {shape:?}, expected {}",
+                    shape_text(spec, &sizes, bound)
+                ),
             )
         };
         if shape.len() != spec.shape.len() {
@@ -340,7 +448,8 @@ pub fn shape_rule(spec: &TensorSpec) -> String {
 
 /// The format table (markdown), one row per tensor, as `docs/formats.md` holds it.
 pub fn format_table() -> String {
-    let mut out = String::from("| tensor | dtype | shape | per | required |\n|---|---|---|---|---|\n");
+    let mut out =
+        String::from("| tensor | dtype | shape | per | required |\n|---|---|---|---|---|\n");
     for spec in SCHEMA {
         out.push_str(&format!(
             "| `{}` | {} | `{}` | {} | {} |\n",
@@ -398,7 +507,10 @@ mod tests {
         let mut shapes = one_agent_shapes();
         shapes.insert(AGENT_OFFSETS, vec![3]);
         let p = bind_sizes(&shapes).unwrap_err();
-        assert_eq!(p.tensor, LANE_OFFSETS, "lane offsets of 3 scenes, agents of 2");
+        assert_eq!(
+            p.tensor, LANE_OFFSETS,
+            "lane offsets of 3 scenes, agents of 2"
+        );
     }
 
     #[test]

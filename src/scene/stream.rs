@@ -12,9 +12,9 @@ use safetensors::Dtype;
 
 use super::batch::{SceneBatch, check_offsets};
 use super::batch_file::batch_from_tensors;
-use super::schema::{self, Per, SCHEMA, Sizes, TensorSpec, Values};
 use super::identity::{SCENE_IDS_KEY, SceneIdentity, ids_from_json, ids_to_json};
 use super::output::RefineOutput;
+use super::schema::{self, Per, SCHEMA, Sizes, TensorSpec, Values};
 use crate::tensor_file::{FileError, Tensor, TensorProblem};
 use crate::tensor_stream::{RowView, StreamWriter, TensorIndex};
 
@@ -59,7 +59,9 @@ impl SceneFile {
                 .iter()
                 .map(|&o| usize::try_from(o))
                 .collect::<Result<Vec<_>, _>>()
-                .map_err(|_| TensorProblem::new(spec.name, "holds a negative offset").in_file(&label))?;
+                .map_err(|_| {
+                    TensorProblem::new(spec.name, "holds a negative offset").in_file(&label)
+                })?;
             let (of, strict) = match spec.values {
                 Values::StrictOffsets(of) => (of, true),
                 Values::Offsets(of) => (of, false),
@@ -81,16 +83,17 @@ impl SceneFile {
         let agent_offsets = offsets
             .remove(schema::AGENT_OFFSETS)
             .unwrap_or_else(|| (0..=sizes.scenes).collect());
-        let ids = match index.metadata().get(SCENE_IDS_KEY) {
-            None => None,
-            Some(text) => Some(ids_from_json(text, sizes.agents).map_err(|problem| {
-                FileError::Metadata {
-                    path: label.clone(),
-                    key: SCENE_IDS_KEY.into(),
-                    problem,
-                }
-            })?),
-        };
+        let ids =
+            match index.metadata().get(SCENE_IDS_KEY) {
+                None => None,
+                Some(text) => Some(ids_from_json(text, sizes.agents).map_err(|problem| {
+                    FileError::Metadata {
+                        path: label.clone(),
+                        key: SCENE_IDS_KEY.into(),
+                        problem,
+                    }
+                })?),
+            };
         Ok(Self {
             index,
             sizes,

@@ -389,7 +389,10 @@ mod tests {
         for b in [-1.0, f32::NAN, f32::INFINITY] {
             let e = Policy::adaptive(0.5, 5).with_budget(b).check().unwrap_err();
             assert!(e.to_string().contains("budget "), "{e}");
-            assert!(!e.to_string().contains("--"), "no CLI flag in a library message: {e}");
+            assert!(
+                !e.to_string().contains("--"),
+                "no CLI flag in a library message: {e}"
+            );
         }
         assert!(Policy::adaptive(0.5, 5).with_budget(0.0).check().is_ok());
     }
