@@ -44,7 +44,7 @@ pub fn run(args: Av2SubmitArgs) -> Result<()> {
             (modes, steps) = (batch.modes, batch.steps);
             let (traj, logits) = match pred {
                 Some((pred, path)) => {
-                    let refined = prediction_chunk(pred, path, range.clone(), &batch)?;
+                    let refined = prediction_chunk(pred, path, file, range.clone(), &batch)?;
                     (refined.traj, Some(refined.pi))
                 }
                 None => (batch.traj.clone(), None),

@@ -6,26 +6,31 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use clap::Args;
-use smartrefine::Result;
 use smartrefine::data::backbone::Backbone;
-use smartrefine::data::synth::SynthConfig;
+use smartrefine::data::synth::{AgentCount, SynthConfig};
 use smartrefine::demo::{
-    Av2DemoOptions, DemoOptions, HIGH, LOW, Provenance, TableStyle, provenance, render_cohorts,
+    AgentsDemoOptions, Av2DemoOptions, DemoOptions, render_agents_table, run_agents, HIGH, LOW, Provenance, TableStyle, provenance, render_cohorts,
     render_curves, render_table, render_transitions, run as run_demo, run_av2,
 };
 use smartrefine::engine::Device;
 use smartrefine::schedule::{BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, ScoreReduce};
 use smartrefine::tensor_file::TensorFile;
+use smartrefine::{Error, Result};
 
 #[derive(Args)]
 pub struct DemoArgs {
     /// Horizon preset: argo1 (2 s history, 3 s future) or av2 (5 s, 6 s).
     #[arg(long, default_value_t = SynthConfig::ARGO1)]
     config: SynthConfig,
-    /// Synthetic scenes to generate and refine (the default takes about a minute on two CPU
-    /// cores).
-    #[arg(long, default_value_t = 3000)]
-    scenes: usize,
+    /// Synthetic scenes to generate and refine (default 3000, about a minute on two CPU cores;
+    /// 300 with --agents).
+    #[arg(long)]
+    scenes: Option<usize>,
+    /// Multi-agent scenes: N interacting agents per synthetic scene (or a range, 1-12), each
+    /// refined; the table adds the joint metrics (worlds, collisions). With --av2: `scored`
+    /// refines every scored track of each scenario, `focal` (the default) the focal track.
+    #[arg(long)]
+    agents: Option<String>,
     /// Seed of the scene set.
     #[arg(long, default_value_t = 2024)]
     seed: u64,
@@ -145,13 +150,19 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if let Some(dir) = args.av2.clone() {
         return run_av2_demo(&args, dir);
     }
+    if let Some(agents) = &args.agents {
+        let count: AgentCount = agents
+            .parse()
+            .map_err(|e| Error::Input(format!("--agents {e}")))?;
+        return run_agents_demo(&args, count);
+    }
     let weights = args
         .weights
         .clone()
         .unwrap_or_else(|| default_weights(args.config, args.backbone));
     let options = DemoOptions {
         config: args.config,
-        scenes: args.scenes,
+        scenes: args.scenes.unwrap_or(3000),
         seed: args.seed,
         backbone: args.backbone,
         weights: weights.clone(),
@@ -167,7 +178,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let (_, provenance) = smartrefine::demo::preflight(&options)?;
     println!(
         "smartrefine demo: {} synthetic {} scenes (seed {}, {} backbone), weights {}",
-        args.scenes,
+        options.scenes,
         args.config,
         args.seed,
         args.backbone,
@@ -285,6 +296,59 @@ fn provenance_note(
             weights.display()
         ),
         Provenance::Trained => println!("{}", trained_note(weights, scenes)?),
+    }
+    Ok(())
+}
+
+/// `demo --agents N`: multi-agent synthetic scenes, per-agent and joint metrics, pictures.
+fn run_agents_demo(args: &DemoArgs, agents: AgentCount) -> Result<()> {
+    let weights = args
+        .weights
+        .clone()
+        .unwrap_or_else(|| default_weights(args.config, args.backbone));
+    let options = AgentsDemoOptions {
+        config: args.config,
+        scenes: args.scenes.unwrap_or(300),
+        seed: args.seed,
+        agents,
+        backbone: args.backbone,
+        weights: weights.clone(),
+        device: args.device,
+        out_dir: args.out.clone(),
+        pictures: args.pictures,
+    };
+    println!(
+        "smartrefine demo: {} synthetic {} scenes of {agents} interacting agents (seed {}, {} \
+         backbone), weights {}",
+        options.scenes,
+        args.config,
+        args.seed,
+        args.backbone,
+        weights.display()
+    );
+    provenance_note(
+        provenance(&weights)?,
+        &weights,
+        args.config,
+        args.backbone,
+        "This demo's scenes come from another seed.",
+    )?;
+    let report = run_agents(&options)?;
+    println!("device: {}", report.device);
+    println!(
+        "{} scenes, {} agents; every agent refined with the model as it is (its own quality \
+         score decides for it)\n",
+        report.scenes, report.agents
+    );
+    print!("{}", render_agents_table(&report, args.table_style()));
+    println!(
+        "\nminADE, minFDE, MR: per agent, averaged over agents. avgMinADE, avgMinFDE, actorMR: \
+         over each scene's K worlds\n(world k = every agent's mode k; the best world by mean FDE), \
+         as the Argoverse 2 multi-agent track scores them.\ncollisions: the share of agents \
+         that come within 1 m of another agent of the best world at the same step.\n"
+    );
+    for p in &report.pictures {
+        println!("wrote {}", p.display());
     }
     Ok(())
 }

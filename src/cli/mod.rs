@@ -172,12 +172,12 @@ fn open_inputs(
                         p.to_path_buf()
                     };
                     let out = OutputFile::open(&path)?;
-                    if out.scenes() != file.scenes() {
+                    if out.agents() != file.agents() {
                         return Err(Error::Input(format!(
-                            "{}: holds S = {}, but the scene batch has S = {}",
+                            "{}: holds A = {} agents, but the scene batch has A = {}",
                             path.display(),
-                            out.scenes(),
-                            file.scenes()
+                            out.agents(),
+                            file.agents()
                         )));
                     }
                     Some((out, path))
@@ -188,15 +188,16 @@ fn open_inputs(
         .collect()
 }
 
-/// The rows of `batch`'s scenes (`range`) of an output opened by `open_prediction`: its K and
-/// T must be the batch's.
+/// The rows (agents) of the scenes `range` of `file`, read from an output opened by
+/// `open_inputs`, as `batch` (that chunk of `file`): its K and T must be the batch's.
 fn prediction_chunk(
     pred: &OutputFile,
     path: &Path,
+    file: &SceneFile,
     range: std::ops::Range<usize>,
     batch: &SceneBatch,
 ) -> Result<RefineOutput> {
-    let out = pred.chunk(range)?;
+    let out = pred.chunk(file.agent_range(range))?;
     out.check_batch(batch)
         .map_err(|problem| Error::Input(format!("{}: {problem}", path.display())))?;
     Ok(out)

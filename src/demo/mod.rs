@@ -6,6 +6,7 @@
 //! 5, `figures` draws them, `plots` draws the scenes, `av2` runs real Argoverse 2 scenes; this
 //! file runs the synthetic experiment.
 
+mod agents;
 mod av2;
 mod cohorts;
 mod curves;
@@ -31,6 +32,7 @@ use crate::scene::{RefineOutput, SceneBatch};
 use crate::schedule::{BudgetSplit, DEFAULT_THRESHOLD, Policy, ScoreReduce};
 use crate::tensor_file::{FileError, TensorFile};
 
+pub use agents::{AgentsDemoOptions, AgentsReport, AgentsRow, render_agents_table, run_agents};
 pub use av2::{Av2DemoOptions, Av2DemoReport, Av2SceneReport, run_av2};
 pub use cohorts::{Cohort, CohortStep, HIGH, LOW, cohorts, render_cohorts};
 pub use curves::{Curve, CurveKind, Point, capped, render_curves};

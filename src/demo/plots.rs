@@ -78,7 +78,7 @@ fn lane_lines(b: &SceneBatch, s: usize) -> Vec<(bool, Vec<(f64, f64)>)> {
     };
     let mut lines: Vec<(bool, Vec<(f64, f64)>)> = Vec::new();
     let mut end: Option<(f32, f32)> = None;
-    for j in b.lane_range(s) {
+    for j in b.agent_lanes(s) {
         let [px, py] = b.lanes.positions[j];
         let [vx, vy] = b.lanes.vectors[j];
         let junction = b.lanes.is_intersection[j] == 1;

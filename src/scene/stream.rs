@@ -226,6 +226,11 @@ impl OutputFile {
         self.scenes
     }
 
+    /// The rows: one per agent.
+    pub fn agents(&self) -> usize {
+        self.scenes
+    }
+
     /// The output rows of the scenes `range`, checked as `RefineOutput::read` checks a file.
     pub fn chunk(&self, range: Range<usize>) -> Result<RefineOutput, FileError> {
         let view = RowView {
