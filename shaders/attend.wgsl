@@ -19,22 +19,12 @@
 
 const PAD_STRIDE: u32 = 65u;  // CHANNELS + 1: rows of the neighbour tile, padded
 
-// vec4 offsets of the neighbour region (weights.rs, NEIGHBOUR_WORDS = 3424 vec4).
-const IN0: u32 = 0u;       // module_list.0 first layer: W^T rows x, y; bias; LN gamma; LN beta
-const IN1: u32 = 80u;      // module_list.1, same layout
-const SECOND0: u32 = 160u; // module_list.0 second layer W^T [64][64]
-const SECOND1: u32 = 1184u;
-const E_INT: u32 = 2208u;  // [2][64]
-const E_TURN: u32 = 2240u; // [3][64]
-const E_TC: u32 = 2288u;   // [2][64]
-const AGG_G: u32 = 2320u;
-const AGG_B: u32 = 2336u;
-const AGG_W: u32 = 2352u;  // W^T [64][64]
-const AGG_BIAS: u32 = 3376u;
-const OUT_G: u32 = 3392u;
-const OUT_B: u32 = 3408u;
+// The vec4 offsets of the neighbour region's parts (IN0, IN1: the lane-point MLPs' first
+// layers; SECOND0, SECOND1: their second layers, W^T; E_INT, E_TURN, E_TC: the categorical
+// tables; AGG_G, AGG_B, AGG_W, AGG_BIAS, OUT_G, OUT_B: the aggregation) and its size
+// NEIGHBOUR_VEC4 are the generated prelude's (src/gpu/prelude.rs, from weights.rs).
 
-struct NeighbourWeights { v: array<vec4<f32>, 3424> }
+struct NeighbourWeights { v: array<vec4<f32>, NEIGHBOUR_VEC4> }
 
 @group(0) @binding(2) var<uniform> nw: NeighbourWeights;
 

@@ -4,7 +4,7 @@
 // same way (folded keys, the per-anchor base, the retrieval test, the epilogue, the edge count).
 // Needs geometry.wgsl and common.wgsl.
 
-const MAX_HEADS: u32 = 8u;
+// MAX_HEADS: the generated prelude (src/gpu/prelude.rs).
 const NEG_BIG: f32 = -3.0e38;
 
 struct AttendParams {

@@ -6,8 +6,7 @@
 // Invocations per workgroup of the per-channel kernels; set from Rust (src/gpu/pipelines.rs),
 // must equal the hidden width.
 override CHANNELS: u32 = 64u;
-const HIDDEN: u32 = 64u;
-const LN_EPS: f32 = 1e-5;
+// HIDDEN (the hidden width) and LN_EPS: the generated prelude (src/gpu/prelude.rs).
 // Widest vector a kernel stages at once (the feed-forward hidden layer, 4H).
 const STAGE: u32 = 256u;
 

@@ -6,7 +6,7 @@
 //   trajectory in place (every anchor of the iteration was taken before the first block ran).
 // Dispatcher: src/gpu/update.rs.
 
-const MIN_SCALE: f32 = 1e-3;
+// MIN_SCALE: the generated prelude (src/gpu/prelude.rs).
 
 struct UpdateParams {
     modes: u32,              // K

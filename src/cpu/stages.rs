@@ -4,30 +4,67 @@
 //! `iterate_traced` returns the same stages, so a test names the first kernel whose output
 //! differs from its CPU twin instead of only seeing the final trajectories differ.
 
+use std::fmt;
+
 use super::refine::{Observed, SceneState, iterate_scene_observed, start_scene};
 use crate::model::{HIDDEN, Weights};
 use crate::scene::SceneBatch;
 
-/// One stage's output over the active scenes.
-#[derive(Debug, Clone, PartialEq)]
-pub struct StageOutput {
-    /// `anchors`, `attend s`, `update s`, `trajectories` or `head`.
-    pub stage: String,
-    /// `anchors`: `[A, N, K, 5]` (x, y, cos, sin of the heading, radius); `attend s` and
-    /// `update s`: `[A, K, H]`; `trajectories`: `[A, K, T, 2]`; `head`: `[A, K]` scores then
-    /// `[A, K]` logits.
-    pub values: Vec<f32>,
+/// One step of an iteration, as every path runs them: the order (`Stage::iteration`) is the
+/// one the GPU dispatches its kernels in (`gpu::ops`) and the trace lays its outputs out in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Stage {
+    /// The anchors and radii of every (segment, mode): `[A, N, K, 5]` (x, y, cos, sin of the
+    /// heading, radius).
+    Anchors,
+    /// Segment block s's retrieval and attention output `m`: `[A, K, H]`.
+    Attend(usize),
+    /// Segment block s's updated state `x`: `[A, K, H]`.
+    Update(usize),
+    /// The trajectories after the last block: `[A, K, T, 2]` (no kernel of its own).
+    Trajectories,
+    /// The head's scores then logits: `[A, K]` each.
+    Head,
 }
 
-/// The stage names of one iteration with `segments` blocks, in the order they run.
-pub fn stage_names(segments: usize) -> Vec<String> {
-    let mut names = vec!["anchors".to_string()];
-    for s in 0..segments {
-        names.push(format!("attend {s}"));
-        names.push(format!("update {s}"));
+impl Stage {
+    /// The stages of one iteration with `segments` blocks, in the order they run.
+    pub fn iteration(segments: usize) -> impl Iterator<Item = Stage> {
+        std::iter::once(Stage::Anchors)
+            .chain((0..segments).flat_map(|s| [Stage::Attend(s), Stage::Update(s)]))
+            .chain([Stage::Trajectories, Stage::Head])
     }
-    names.extend(["trajectories".to_string(), "head".to_string()]);
-    names
+
+    /// The label of the GPU kernel that computes it (`gpu::ops`, `gpu_cost`); `None` for the
+    /// trajectories, which the updates leave in place.
+    pub fn kernel(self) -> Option<&'static str> {
+        match self {
+            Stage::Anchors => Some("anchors"),
+            Stage::Attend(_) => Some("attend"),
+            Stage::Update(_) => Some("update"),
+            Stage::Trajectories => None,
+            Stage::Head => Some("head"),
+        }
+    }
+}
+
+impl fmt::Display for Stage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Stage::Anchors => f.write_str("anchors"),
+            Stage::Attend(s) => write!(f, "attend {s}"),
+            Stage::Update(s) => write!(f, "update {s}"),
+            Stage::Trajectories => f.write_str("trajectories"),
+            Stage::Head => f.write_str("head"),
+        }
+    }
+}
+
+/// One stage's output over the active scenes (laid out as `Stage` describes).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageOutput {
+    pub stage: Stage,
+    pub values: Vec<f32>,
 }
 
 /// The reference path's states of a batch, iterated stage by stage.
@@ -63,7 +100,7 @@ impl<'a> CpuTrace<'a> {
     }
 
     /// Runs iteration `iteration` on the scenes `active` (ascending, within the batch) and
-    /// returns its stages (`stage_names` order).
+    /// returns its stages (`Stage::iteration` order).
     pub fn iterate(&mut self, iteration: usize, active: &[u32]) -> Vec<StageOutput> {
         let config = &self.weights.config;
         let (k, t, n) = (self.batch.modes, self.batch.steps, config.segments);
@@ -119,17 +156,22 @@ impl<'a> CpuTrace<'a> {
             scores.extend(q);
             pi.extend_from_slice(&state.pi);
         }
-        let mut stages = vec![anchors];
-        for (m, x) in attended.into_iter().zip(updated) {
-            stages.push(m);
-            stages.push(x);
-        }
         scores.extend(pi);
-        stages.extend([traj, scores]);
-        stage_names(n)
-            .into_iter()
-            .zip(stages)
-            .map(|(stage, values)| StageOutput { stage, values })
+        let (mut anchors, mut traj, mut scores) = (Some(anchors), Some(traj), Some(scores));
+        Stage::iteration(n)
+            .map(|stage| {
+                let values = match stage {
+                    Stage::Anchors => anchors.take(),
+                    Stage::Attend(s) => Some(std::mem::take(&mut attended[s])),
+                    Stage::Update(s) => Some(std::mem::take(&mut updated[s])),
+                    Stage::Trajectories => traj.take(),
+                    Stage::Head => scores.take(),
+                };
+                StageOutput {
+                    stage,
+                    values: values.unwrap_or_default(),
+                }
+            })
             .collect()
     }
 }
@@ -186,18 +228,30 @@ mod tests {
         let (mut trace, scores) = CpuTrace::start(&weights, &batch, 2);
         assert_eq!(scores.len(), 3 * batch.modes);
         let first = trace.iterate(0, &[0, 1, 2]);
-        let names: Vec<&str> = first.iter().map(|s| s.stage.as_str()).collect();
-        assert_eq!(names, stage_names(weights.config.segments));
-        let (a, k, n) = (2, batch.modes, weights.config.segments);
+        let stages: Vec<Stage> = first.iter().map(|s| s.stage).collect();
+        let n = weights.config.segments;
+        assert_eq!(stages, Stage::iteration(n).collect::<Vec<_>>());
+        let names: Vec<String> = stages.iter().map(ToString::to_string).collect();
+        assert_eq!(names[..3], ["anchors", "attend 0", "update 0"]);
+        assert_eq!(names[names.len() - 2..], ["trajectories", "head"]);
+        let (a, k) = (2, batch.modes);
         let second = trace.iterate(1, &[0, 2]);
-        assert_eq!(second[0].values.len(), a * n * k * 5);
-        assert_eq!(second[1].values.len(), a * k * HIDDEN);
-        assert_eq!(second[2 * n + 1].values.len(), a * k * batch.steps * 2);
-        assert_eq!(second[2 * n + 2].values.len(), 2 * a * k);
+        let len = |stage: Stage| {
+            let output = second.iter().find(|o| o.stage == stage).expect("stage");
+            output.values.len()
+        };
+        assert_eq!(len(Stage::Anchors), a * n * k * 5);
+        assert_eq!(len(Stage::Attend(n - 1)), a * k * HIDDEN);
+        assert_eq!(len(Stage::Trajectories), a * k * batch.steps * 2);
+        assert_eq!(len(Stage::Head), 2 * a * k);
         assert_eq!(first_difference(&second, &second, 0.0, 0.0), None);
         let mut bent = second.clone();
-        bent[4].values[7] += 0.01;
-        bent[6].values[0] += 1.0;
+        let mut bend = |stage: Stage, at: usize, by: f32| {
+            let output = bent.iter_mut().find(|o| o.stage == stage).expect("stage");
+            output.values[at] += by;
+        };
+        bend(Stage::Update(1), 7, 0.01);
+        bend(Stage::Head, 0, 1.0);
         let said = first_difference(&second, &bent, 1e-3, 0.0).expect("a difference");
         assert!(
             said.contains("`update 1`") && said.contains("element 7"),

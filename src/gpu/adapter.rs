@@ -1,6 +1,7 @@
 //! Finding compute adapters: every adapter wgpu sees (backends from `WGPU_BACKEND`, e.g. `gl` or
 //! `vulkan`), a one-line summary of each, and the rule that picks one for `--device gpu` (the best
-//! of any kind) or `--device auto` (a hardware GPU only).
+//! of any kind) or `--device auto` (a hardware GPU only). Enumerating prints nothing of its own
+//! (`quiet_wayland_log`).
 
 use std::fmt;
 
@@ -66,7 +67,52 @@ pub enum AdapterRequirement {
 
 /// An instance over the backends `WGPU_BACKEND` names (all of them when it is unset).
 pub fn instance() -> wgpu::Instance {
+    quiet_wayland_log();
     wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env())
+}
+
+/// Keeps adapter enumeration off the terminal. Mesa's Vulkan device-select layer asks
+/// libwayland for a compositor while the adapters are enumerated; where none can run
+/// (`XDG_RUNTIME_DIR` unset: a server, a container, CI) libwayland prints `error:
+/// XDG_RUNTIME_DIR is invalid or not set in the environment.` twice per enumeration, so a
+/// correct run looks broken. The process opens no window, so there and only there libwayland's
+/// client log is given a handler that drops it (the library stays loaded, so the handler stays
+/// set); nothing else changes, and where libwayland is absent nothing happens.
+fn quiet_wayland_log() {
+    #[cfg(target_os = "linux")]
+    {
+        use std::ffi::{c_char, c_int, c_void};
+        use std::sync::Once;
+        unsafe extern "C" {
+            fn dlopen(filename: *const c_char, flag: c_int) -> *mut c_void;
+            fn dlsym(handle: *mut c_void, symbol: *const c_char) -> *mut c_void;
+        }
+        type Handler = unsafe extern "C" fn(*const c_char, *mut c_void);
+        unsafe extern "C" fn drop_message(_format: *const c_char, _args: *mut c_void) {}
+        const RTLD_NOW: c_int = 2;
+        static ONCE: Once = Once::new();
+        let runtime_dir = std::env::var_os("XDG_RUNTIME_DIR");
+        if runtime_dir.is_some_and(|d| std::path::Path::new(&d).is_absolute()) {
+            return;
+        }
+        ONCE.call_once(|| {
+            // SAFETY: dlopen and dlsym get NUL-terminated names; the symbol, where found, is
+            // libwayland's `void wl_log_set_handler_client(wl_log_func_t)`, and the handler has
+            // the `wl_log_func_t` signature (`const char *`, `va_list`, which is a pointer here)
+            // and reads neither argument.
+            unsafe {
+                let library = dlopen(c"libwayland-client.so.0".as_ptr(), RTLD_NOW);
+                if library.is_null() {
+                    return;
+                }
+                let set = dlsym(library, c"wl_log_set_handler_client".as_ptr());
+                if !set.is_null() {
+                    let set: unsafe extern "C" fn(Handler) = std::mem::transmute(set);
+                    set(drop_message);
+                }
+            }
+        });
+    }
 }
 
 /// Every adapter the instance finds.

@@ -4,7 +4,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::bindings::{Binding, Resource, read, window, write};
-use super::pipelines::{ANCHORS, ELEMENTS, GEOMETRY, KernelSpec, PARAMS_RECORD};
+use super::pipelines::{ANCHORS, GEOMETRY, Grid, KernelOp, KernelSpec, PARAMS_RECORD};
 use crate::model::ModelConfig;
 
 /// Mirrors `AnchorsParams` in anchors.wgsl.
@@ -31,8 +31,16 @@ pub struct AnchorsParams {
     pub fence: u32,
 }
 
+/// One invocation per (active scene, mode); writes the anchor records.
+pub const OP: KernelOp = KernelOp {
+    label: "anchors",
+    bindings: BINDINGS,
+    grid: Grid::Elements,
+    output: Resource::Anchors,
+};
+
 /// anchors.wgsl's bindings.
-pub const BINDINGS: &[Binding] = &[
+const BINDINGS: &[Binding] = &[
     window(0, Resource::Params, PARAMS_RECORD),
     read(1, Resource::ActiveScenes),
     read(2, Resource::Traj),
@@ -42,7 +50,7 @@ pub const BINDINGS: &[Binding] = &[
 
 /// anchors.wgsl after the shared geometry (not the other shared helpers).
 pub fn spec() -> KernelSpec {
-    KernelSpec::new("anchors", false, &[GEOMETRY, ANCHORS], BINDINGS)
+    KernelSpec::new(OP.label, false, &[GEOMETRY, ANCHORS], BINDINGS)
 }
 
 pub fn params(
@@ -62,9 +70,4 @@ pub fn params(
         r_hi: config.r_hi,
         fence: 0,
     }
-}
-
-/// Workgroups covering A x K invocations.
-pub fn workgroups(active: usize, modes: usize) -> u32 {
-    (active * modes).div_ceil(ELEMENTS as usize) as u32
 }

@@ -11,8 +11,8 @@ use super::bindings::{Binding, Resource, read, window, write};
 use super::context::GpuContext;
 use super::neighbour_code::{neighbour_code, splice};
 use super::pipelines::{
-    ATTEND, ATTEND_IO, ATTEND_NEIGHBOURS, GEOMETRY, Kernel, KernelSpec, PARAMS_RECORD,
-    SUBGROUP_WIDTH, TILE, TILE_ROWS, TILE_ROWS_SUBGROUP,
+    ATTEND, ATTEND_IO, ATTEND_NEIGHBOURS, GEOMETRY, Grid, Kernel, KernelOp, KernelSpec,
+    PARAMS_RECORD, SUBGROUP_WIDTH, TILE, TILE_ROWS, TILE_ROWS_SUBGROUP,
 };
 use super::weights::{AttentionAt, BlockAt, LaneEmbedAt, NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS};
 use crate::error::{Error, Result};
@@ -47,8 +47,18 @@ pub struct AttendParams {
     pub attention: AttentionAt,
 }
 
+/// One workgroup per (mode, active scene) anchor of one segment block; writes the attention
+/// outputs (and the neighbour counts). Its tiled kernel's table; the per-neighbour kernel's is
+/// `PER_NEIGHBOUR_BINDINGS`.
+pub const OP: KernelOp = KernelOp {
+    label: "attend",
+    bindings: BINDINGS,
+    grid: Grid::PerMode,
+    output: Resource::Attended,
+};
+
 /// attend.wgsl's bindings: the block's per-neighbour weights in a uniform window at 2.
-pub const BINDINGS: &[Binding] = &[
+const BINDINGS: &[Binding] = &[
     window(0, Resource::Params, PARAMS_RECORD),
     read(1, Resource::Weights),
     window(2, Resource::NeighbourWeights, NEIGHBOUR_WORDS as u64 * 4),
@@ -120,20 +130,12 @@ impl AttendKernels {
             .map(Self::PerNeighbour)
     }
 
-    /// The kernel of segment block `segment`, and the dynamic offset of its neighbour-weights
-    /// window where it reads one (the tiled kernel).
-    pub fn for_segment(&self, segment: usize) -> (&Kernel, Option<u32>) {
+    /// The position in `all` of segment block `segment`'s kernel, and the dynamic offset of
+    /// its neighbour-weights window where it reads one (the tiled kernel).
+    pub fn for_segment(&self, segment: usize) -> (usize, Option<u32>) {
         match self {
-            Self::Tiled(k) => (k, Some((segment as u64 * NEIGHBOUR_STRIDE_BYTES) as u32)),
-            Self::PerNeighbour(ks) => (&ks[self.index(segment)], None),
-        }
-    }
-
-    /// The position of segment block `segment`'s kernel in `all` (and of its bind group).
-    pub fn index(&self, segment: usize) -> usize {
-        match self {
-            Self::Tiled(_) => 0,
-            Self::PerNeighbour(ks) => segment.min(ks.len() - 1),
+            Self::Tiled(_) => (0, Some((segment as u64 * NEIGHBOUR_STRIDE_BYTES) as u32)),
+            Self::PerNeighbour(ks) => (segment.min(ks.len().saturating_sub(1)), None),
         }
     }
 
@@ -163,7 +165,7 @@ pub fn tiled_spec(subgroup_rows: bool) -> KernelSpec {
         TILE_ROWS
     };
     KernelSpec::new(
-        "attend",
+        OP.label,
         true,
         &[TILE, rows, GEOMETRY, ATTEND_IO, ATTEND],
         BINDINGS,

@@ -1,21 +1,23 @@
 //! `Backend` on a wgpu device. Pipelines and weights are set up once; per-batch buffers only
-//! grow. Each iteration is one submission: anchors, then per segment the fused
-//! retrieval/attention kernel and the update kernel, then the head kernel, over the active
-//! scenes only; the scheduler reads back just the A x K scores and logits it decides on.
+//! grow. Each iteration is one submission of its ops (`ops::Op::iteration`: anchors, then per
+//! segment the fused retrieval/attention kernel and the update kernel, then the head kernel)
+//! over the active scenes only; the scheduler reads back just the A x K scores and logits it
+//! decides on.
 
 use std::sync::Arc;
 
 use wgpu::util::DeviceExt;
 
 use super::adapter::AdapterRequirement;
-use super::attend::AttendKind;
-use super::buffers::{ANCHOR_BYTES, BatchBuffers, BatchShape, LANE_BYTES, SCENE_BYTES};
+use super::attend::{self, AttendKind};
+use super::bindings::{BatchShape, PARAMS_RECORD, Resource};
+use super::buffers::{BatchBuffers, FINISH_READS, readback_bytes};
 use super::context::{GpuContext, Requirements};
 use super::groups::BindGroups;
-use super::pipelines::{CHANNELS, ELEMENTS, Kernel, PARAMS_RECORD};
-use super::upload::{lane_records, scene_records};
+use super::ops::{self, Kernels, Op, Step};
+use super::pipelines::{CHANNELS, ELEMENTS};
+use super::upload::{LaneRecord, lane_records, scene_records};
 use super::weights::{NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, PackedWeights};
-use super::{anchors, attend, head, start, update};
 use crate::error::{Error, Result};
 use crate::model::{HIDDEN, ModelConfig, Weights};
 use crate::scene::{RefineOutput, SceneBatch};
@@ -32,20 +34,10 @@ pub struct DispatchStats {
     pub submissions: u64,
 }
 
-pub(super) struct Kernels {
-    pub(super) start: Kernel,
-    pub(super) anchors: Kernel,
-    pub(super) attend: attend::AttendKernels,
-    pub(super) update: Kernel,
-    pub(super) head: Kernel,
-}
-
 pub struct GpuBackend {
     pub(super) ctx: GpuContext,
     pub(super) config: ModelConfig,
     packed: PackedWeights,
-    weights_main: wgpu::Buffer,
-    weights_neighbour: wgpu::Buffer,
     kernels: Kernels,
     buffers: BatchBuffers,
     groups: Option<BindGroups>,
@@ -54,14 +46,14 @@ pub struct GpuBackend {
     scene_cap: Option<usize>,
 }
 
-/// What the kernels need of an adapter (`subgroups`: use subgroup operations where offered).
-/// Workgroup memory is checked per kernel as it is built (`Kernel::new`).
+/// What the kernels need of an adapter (`subgroups`: use subgroup operations where offered):
+/// the bindings per stage counted from the kernels' tables. Workgroup memory is checked per
+/// kernel as it is built (`Kernel::new`).
 fn requirements(subgroups: bool) -> Requirements {
     Requirements {
         subgroups,
-        // attend.wgsl: weights (twice), lanes, scenes, anchors, x, attended, edges.
-        storage_buffers_per_stage: 8,
-        uniform_buffers_per_stage: 2,
+        storage_buffers_per_stage: ops::most_bindings(true),
+        uniform_buffers_per_stage: ops::most_bindings(false),
         invocations_per_workgroup: CHANNELS.max(ELEMENTS),
         uniform_binding_bytes: (NEIGHBOUR_WORDS as u64 * 4).max(PARAMS_RECORD),
     }
@@ -126,13 +118,7 @@ impl GpuBackend {
                 ctx.adapter
             )));
         }
-        let kernels = Kernels {
-            start: Kernel::new(&ctx, start::spec())?,
-            anchors: Kernel::new(&ctx, anchors::spec())?,
-            attend: attend::AttendKernels::build(&ctx, &weights, kind)?,
-            update: Kernel::new(&ctx, update::spec())?,
-            head: Kernel::new(&ctx, head::spec())?,
-        };
+        let kernels = Kernels::build(&ctx, &weights, kind)?;
         let packed = PackedWeights::new(&weights);
         let (weights_main, weights_neighbour) = ctx.checked("uploading the weights", |device| {
             let main = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -147,13 +133,11 @@ impl GpuBackend {
             });
             (main, neighbour)
         })?;
-        let buffers = BatchBuffers::new(&ctx);
+        let buffers = BatchBuffers::new(&ctx, weights_main, weights_neighbour);
         Ok(Self {
             ctx,
             config,
             packed,
-            weights_main,
-            weights_neighbour,
             kernels,
             buffers,
             groups: None,
@@ -185,42 +169,42 @@ impl GpuBackend {
 
     /// The retrieval/attention kernel this backend runs (`Tiled` or `Lanes`).
     pub fn attend_kind(&self) -> AttendKind {
-        self.kernels.attend.kind()
+        self.kernels.attend_kind()
+    }
+
+    /// The shape of a batch like `batch` of `scenes` scenes run for up to `max_iterations`.
+    fn shape_of(&self, batch: &SceneBatch, scenes: usize, max_iterations: usize) -> BatchShape {
+        BatchShape {
+            scenes,
+            modes: batch.modes,
+            steps: batch.steps,
+            segments: self.config.segments,
+            embed_dim: batch.embed_dim,
+            max_iterations,
+            lane_points: batch.lanes.len(),
+            records: Op::iteration(self.config.segments).len(),
+        }
     }
 
     /// Scenes per chunk the adapter's limits allow for batches shaped like `batch`, ignoring
     /// lane points.
     fn scene_limit(&self, batch: &SceneBatch) -> usize {
         let l = &self.ctx.limits;
-        let (k, t, n) = (
-            batch.modes as u64,
-            batch.steps as u64,
-            self.config.segments as u64,
-        );
-        let i = self.config.iterations as u64;
-        let per_scene = [
-            k * t * 2 * 4,
-            k * HIDDEN as u64 * 4,
-            i * n * k * 4,
-            k * batch.embed_dim as u64 * 4,
-            SCENE_BYTES,
-            n * k * ANCHOR_BYTES,
-        ]
-        .into_iter()
-        .max()
-        .unwrap_or(1)
-        .max(1);
-        let binding = l.max_storage_buffer_binding_size.min(l.max_buffer_size);
-        let readback = BatchShape {
-            scenes: 1,
-            modes: batch.modes,
-            steps: batch.steps,
-            segments: self.config.segments,
-            embed_dim: batch.embed_dim,
-            max_iterations: self.config.iterations,
+        let k = batch.modes as u64;
+        let one = BatchShape {
             lane_points: 0,
-        }
-        .readback_bytes();
+            ..self.shape_of(batch, 1, self.config.iterations)
+        };
+        // The largest storage buffer's bytes per scene.
+        let per_scene = Resource::BATCH
+            .iter()
+            .filter(|&&r| r != Resource::Params)
+            .filter_map(|r| r.bytes(&one, 1))
+            .max()
+            .unwrap_or(1)
+            .max(1);
+        let binding = l.max_storage_buffer_binding_size.min(l.max_buffer_size);
+        let readback = readback_bytes(&one);
         let dispatch = u64::from(l.max_compute_workgroups_per_dimension);
         let by_anchors = dispatch * u64::from(ELEMENTS) / k.max(1);
         let limit = (binding / per_scene)
@@ -239,17 +223,11 @@ impl GpuBackend {
         {
             return;
         }
-        self.groups = Some(BindGroups::new(
-            &self.ctx,
-            &self.kernels,
-            &self.buffers,
-            &self.weights_main,
-            &self.weights_neighbour,
-        ));
+        self.groups = Some(BindGroups::new(&self.ctx, &self.kernels, &self.buffers));
     }
 
     /// Writes params records, one per `PARAMS_RECORD` slot; returns each record's offset.
-    fn write_params(&mut self, records: &[&[u8]]) -> Result<Vec<u32>> {
+    fn write_params(&mut self, records: &[Vec<u8>]) -> Result<Vec<u32>> {
         let mut bytes = Vec::with_capacity(records.len() * PARAMS_RECORD as usize);
         let mut offsets = Vec::with_capacity(records.len());
         for r in records {
@@ -260,13 +238,12 @@ impl GpuBackend {
                 0,
             );
         }
-        if self.buffers.params.ensure(&self.ctx, bytes.len() as u64)? {
-            self.buffers.generation += 1;
-        }
+        self.buffers
+            .ensure_bytes(&self.ctx, Resource::Params, bytes.len() as u64)?;
         self.bind_groups();
         self.ctx
             .queue
-            .write_buffer(self.buffers.params.buffer(), 0, &bytes);
+            .write_buffer(self.buffers.buffer(Resource::Params), 0, &bytes);
         Ok(offsets)
     }
 
@@ -275,38 +252,27 @@ impl GpuBackend {
     pub(super) fn submit_and_read(
         &self,
         mut encoder: wgpu::CommandEncoder,
-        copies: &[(Readback, u64)],
+        copies: &[(Resource, u64)],
     ) -> Result<Vec<u8>> {
         let mut at = 0;
+        let staging = self.buffers.staging();
         for &(what, bytes) in copies {
-            let b = &self.buffers;
-            let source = match what {
-                Readback::Traj => b.traj.buffer(),
-                Readback::Scale => b.scale.buffer(),
-                Readback::Pi => b.pi.buffer(),
-                Readback::Edges => b.edges.buffer(),
-                Readback::Scores => b.scores.buffer(),
-                Readback::Anchors => b.anchors.buffer(),
-                Readback::Attended => b.attended.buffer(),
-                Readback::StateX => b.x.buffer(),
-            };
             if bytes > 0 {
-                encoder.copy_buffer_to_buffer(source, 0, self.buffers.staging.buffer(), at, bytes);
+                encoder.copy_buffer_to_buffer(self.buffers.buffer(what), 0, staging, at, bytes);
             }
             at += bytes;
         }
         self.ctx.queue.submit([encoder.finish()]);
-        self.ctx.read(self.buffers.staging.buffer(), at)
+        self.ctx.read(staging, at)
     }
 
-    /// Checks an iteration's request, uploads the active list and the params records; returns
-    /// the records' offsets (anchors, then attend and update per block, then head), or `None`
-    /// when no scene is active.
+    /// Checks an iteration's request, uploads the active list and the params records of its
+    /// ops (`Op::iteration`); returns its dispatches, or `None` when no scene is active.
     pub(super) fn prepare_iteration(
         &mut self,
         iteration: usize,
         active: &[u32],
-    ) -> Result<Option<Vec<u32>>> {
+    ) -> Result<Option<Vec<Dispatch>>> {
         let shape = self.shape()?;
         if iteration >= shape.max_iterations {
             return Err(Error::Device(format!(
@@ -320,91 +286,68 @@ impl GpuBackend {
                 shape.scenes
             )));
         }
-        let (a, k, n) = (active.len(), shape.modes, self.config.segments);
-        if a == 0 {
+        if active.is_empty() {
             return Ok(None);
         }
         self.ctx.queue.write_buffer(
-            self.buffers.active.buffer(),
+            self.buffers.buffer(Resource::ActiveScenes),
             0,
             bytemuck::cast_slice(active),
         );
-        let config = &self.config;
-        let shared = &self.packed.shared;
-        let anchor_params = anchors::params(config, iteration, a, k);
-        let blocks: Vec<(attend::AttendParams, update::UpdateParams)> = (0..n)
-            .map(|s| {
-                let block = &self.packed.blocks[s];
-                (
-                    attend::params(config, block, s, iteration, shape.max_iterations, k),
-                    update::params(config, shared, block, s, iteration, k),
-                )
-            })
-            .collect();
-        let head_params = head::params(shared, iteration, a, k);
-        let mut records: Vec<&[u8]> = vec![bytemuck::bytes_of(&anchor_params)];
-        for (att, upd) in &blocks {
-            records.push(bytemuck::bytes_of(att));
-            records.push(bytemuck::bytes_of(upd));
-        }
-        records.push(bytemuck::bytes_of(&head_params));
-        self.write_params(&records).map(Some)
+        let step = Step {
+            config: &self.config,
+            packed: &self.packed,
+            shape: &shape,
+            iteration,
+            rows: active.len(),
+        };
+        let ops = Op::iteration(self.config.segments);
+        let records: Vec<Vec<u8>> = ops.iter().map(|op| op.params(&step)).collect();
+        let offsets = self.write_params(&records)?;
+        Ok(Some(
+            ops.into_iter()
+                .zip(offsets)
+                .map(|(op, offset)| self.dispatch(op, offset, active.len(), shape.modes))
+                .collect(),
+        ))
     }
 
-    /// An iteration's dispatches in order over `a` active scenes: anchors, per block attend and
-    /// update, head; each with the buffer it writes (what a trace reads back).
-    pub(super) fn dispatches(
+    /// `op` over `rows` rows of `modes` modes, its params record at `offset`.
+    fn dispatch(&self, op: Op, offset: u32, rows: usize, modes: usize) -> Dispatch {
+        let (_, window) = self.kernels.index(op);
+        Dispatch {
+            op,
+            offsets: std::iter::once(offset).chain(window).collect(),
+            workgroups: op.workgroups(rows, modes),
+        }
+    }
+
+    /// Records `dispatches` into one compute pass of `encoder`.
+    pub(super) fn record(
         &self,
-        offsets: &[u32],
-        a: usize,
-        k: usize,
-    ) -> Result<Vec<Dispatch<'_>>> {
+        encoder: &mut wgpu::CommandEncoder,
+        dispatches: &[Dispatch],
+    ) -> Result<()> {
         let groups = self
             .groups
             .as_ref()
             .ok_or_else(|| Error::Device("bind groups".into()))?;
-        let kernels = &self.kernels;
-        let n = self.config.segments;
-        // The attend, update and head kernels: one workgroup per (mode, active scene).
-        let per_mode = [k as u32, a as u32, 1];
-        let mut list = vec![Dispatch {
-            kernel: &kernels.anchors,
-            group: &groups.anchors,
-            offsets: vec![offsets[0]],
-            workgroups: [anchors::workgroups(a, k), 1, 1],
-            output: Readback::Anchors,
-        }];
-        for s in 0..n {
-            let (kernel, window) = kernels.attend.for_segment(s);
-            list.push(Dispatch {
-                kernel,
-                group: &groups.attend[kernels.attend.index(s)],
-                offsets: [offsets[1 + 2 * s]].into_iter().chain(window).collect(),
-                workgroups: per_mode,
-                output: Readback::Attended,
-            });
-            list.push(Dispatch {
-                kernel: &kernels.update,
-                group: &groups.update,
-                offsets: vec![offsets[2 + 2 * s]],
-                workgroups: per_mode,
-                output: Readback::StateX,
-            });
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        for d in dispatches {
+            let (Some(kernel), Some(group)) =
+                (self.kernels.of(d.op), groups.of(&self.kernels, d.op))
+            else {
+                return Err(Error::Device(format!("no pipeline for {:?}", d.op)));
+            };
+            kernel.record(&mut pass, group, &d.offsets, d.workgroups);
         }
-        list.push(Dispatch {
-            kernel: &kernels.head,
-            group: &groups.head,
-            offsets: vec![offsets[1 + 2 * n]],
-            workgroups: per_mode,
-            output: Readback::Scores,
-        });
-        Ok(list)
+        Ok(())
     }
 
-    /// Counts an iteration over `a` scenes run in `submissions` submissions.
-    pub(super) fn count_iteration(&mut self, a: usize, submissions: u64) {
+    /// Counts an iteration of `dispatches` over `a` scenes run in `submissions` submissions.
+    pub(super) fn count_iteration(&mut self, a: usize, dispatches: usize, submissions: u64) {
         self.stats.scene_iterations += a as u64;
-        self.stats.refinement_dispatches += 2 + 2 * self.config.segments as u64;
+        self.stats.refinement_dispatches += dispatches as u64;
         self.stats.submissions += submissions;
     }
 
@@ -415,28 +358,12 @@ impl GpuBackend {
     }
 }
 
-/// Buffers read back to the host, packed one after another into staging.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) enum Readback {
-    Traj,
-    Scale,
-    Pi,
-    Edges,
-    Scores,
-    Anchors,
-    Attended,
-    StateX,
-}
-
-/// One dispatch of an iteration (`GpuBackend::dispatches`).
-pub(super) struct Dispatch<'a> {
-    pub kernel: &'a Kernel,
-    pub group: &'a wgpu::BindGroup,
+/// One dispatch of an iteration (`GpuBackend::prepare_iteration`).
+pub(super) struct Dispatch {
+    pub op: Op,
     /// Dynamic offsets, in binding order.
     pub offsets: Vec<u32>,
     pub workgroups: [u32; 3],
-    /// The buffer it writes.
-    pub output: Readback,
 }
 
 pub(super) fn floats(bytes: &[u8]) -> Vec<f32> {
@@ -455,7 +382,8 @@ impl Backend for GpuBackend {
         }
         // Every chunk's lane points must fit one binding too.
         let l = &self.ctx.limits;
-        let lane_limit = l.max_storage_buffer_binding_size.min(l.max_buffer_size) / LANE_BYTES;
+        let lane_limit = l.max_storage_buffer_binding_size.min(l.max_buffer_size)
+            / size_of::<LaneRecord>() as u64;
         let s = batch.scenes();
         let fits = |c: usize| {
             (0..s).step_by(c.max(1)).all(|first| {
@@ -480,46 +408,45 @@ impl Backend for GpuBackend {
                 self.ctx.adapter
             )));
         }
-        let shape = BatchShape {
-            scenes: s,
-            modes: k,
-            steps: batch.steps,
-            segments: self.config.segments,
-            embed_dim: batch.embed_dim,
-            max_iterations,
-            lane_points: batch.lanes.len(),
-        };
+        let shape = self.shape_of(batch, s, max_iterations);
         self.shape = Some(shape);
         self.buffers.ensure(&self.ctx, &shape)?;
         let scenes = scene_records(batch)?;
         let lanes = lane_records(batch);
         let q = &self.ctx.queue;
         let b = &self.buffers;
-        q.write_buffer(b.traj.buffer(), 0, bytemuck::cast_slice(&batch.traj));
-        q.write_buffer(b.embed.buffer(), 0, bytemuck::cast_slice(&batch.embed));
-        q.write_buffer(b.scenes.buffer(), 0, bytemuck::cast_slice(&scenes));
+        q.write_buffer(
+            b.buffer(Resource::Traj),
+            0,
+            bytemuck::cast_slice(&batch.traj),
+        );
+        q.write_buffer(
+            b.buffer(Resource::Embed),
+            0,
+            bytemuck::cast_slice(&batch.embed),
+        );
+        q.write_buffer(b.buffer(Resource::Scenes), 0, bytemuck::cast_slice(&scenes));
         if !lanes.is_empty() {
-            q.write_buffer(b.lanes.buffer(), 0, bytemuck::cast_slice(&lanes));
+            q.write_buffer(b.buffer(Resource::Lanes), 0, bytemuck::cast_slice(&lanes));
         }
-        let p = start::params(&self.packed.shared, s, k, batch.embed_dim);
-        let offsets = self.write_params(&[bytemuck::bytes_of(&p)])?;
-        let groups = self
-            .groups
-            .as_ref()
-            .ok_or_else(|| Error::Device("bind groups".into()))?;
+        let step = Step {
+            config: &self.config,
+            packed: &self.packed,
+            shape: &shape,
+            iteration: 0,
+            rows: s,
+        };
+        let offsets = self.write_params(&[Op::Start.params(&step)])?;
+        let start = offsets
+            .into_iter()
+            .map(|offset| self.dispatch(Op::Start, offset, s, k))
+            .collect::<Vec<_>>();
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        encoder.clear_buffer(self.buffers.edges.buffer(), 0, None);
-        {
-            let mut pass = encoder.begin_compute_pass(&Default::default());
-            // One workgroup per (mode, scene).
-            self.kernels.start.record(
-                &mut pass,
-                &groups.start,
-                &[offsets[0]],
-                [k as u32, s as u32, 1],
-            );
-        }
-        let bytes = self.submit_and_read(encoder, &[(Readback::Scores, (s * k * 4) as u64)])?;
+        encoder.clear_buffer(self.buffers.buffer(Resource::Edges), 0, None);
+        self.record(&mut encoder, &start)?;
+        // The initial scores, [S, K] (no logits yet).
+        let scores = Resource::Scores.bytes(&shape, s).unwrap_or(0) / 2;
+        let bytes = self.submit_and_read(encoder, &[(Resource::Scores, scores)])?;
         self.stats.submissions += 1;
         Ok(floats(&bytes))
     }
@@ -530,21 +457,16 @@ impl Backend for GpuBackend {
         iteration: usize,
         active: &[u32],
     ) -> Result<Iterated> {
-        let Some(offsets) = self.prepare_iteration(iteration, active)? else {
+        let Some(dispatches) = self.prepare_iteration(iteration, active)? else {
             return Ok(Iterated::default());
         };
-        let (a, k) = (active.len(), self.shape()?.modes);
-        let list = self.dispatches(&offsets, a, k)?;
+        let (a, shape) = (active.len(), self.shape()?);
+        let k = shape.modes;
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        {
-            let mut pass = encoder.begin_compute_pass(&Default::default());
-            for d in &list {
-                d.kernel
-                    .record(&mut pass, d.group, &d.offsets, d.workgroups);
-            }
-        }
-        let bytes = self.submit_and_read(encoder, &[(Readback::Scores, (2 * a * k * 4) as u64)])?;
-        self.count_iteration(a, 1);
+        self.record(&mut encoder, &dispatches)?;
+        let scores = Resource::Scores.bytes(&shape, a).unwrap_or(0);
+        let bytes = self.submit_and_read(encoder, &[(Resource::Scores, scores)])?;
+        self.count_iteration(a, dispatches.len(), 1);
         let mut scores = floats(&bytes);
         let pi = scores.split_off(a * k);
         Ok(Iterated { scores, pi })
@@ -552,26 +474,24 @@ impl Backend for GpuBackend {
 
     fn finish(&mut self, _batch: &SceneBatch, out: &mut RefineOutput) -> Result<()> {
         let shape = self.shape()?;
-        let (s, k, t) = (shape.scenes as u64, shape.modes as u64, shape.steps as u64);
-        let traj = s * k * t * 2 * 4;
-        let edges = (out.edges.len() * 4) as u64;
-        if out.traj.len() as u64 * 4 != traj || out.max_iterations != shape.max_iterations {
+        let copies = FINISH_READS.map(|r| (r, r.bytes(&shape, shape.scenes).unwrap_or(0)));
+        let [traj, scale, pi, edges] = copies.map(|(_, bytes)| bytes as usize);
+        if out.traj.len() * 4 != traj
+            || out.scale.len() * 4 != scale
+            || out.pi.len() * 4 != pi
+            || out.edges.len() * 4 != edges
+            || out.max_iterations != shape.max_iterations
+        {
             return Err(Error::Device(
                 "finish was given an output shaped unlike the started batch".into(),
             ));
         }
         let encoder = self.ctx.device.create_command_encoder(&Default::default());
-        let copies = [
-            (Readback::Traj, traj),
-            (Readback::Scale, traj),
-            (Readback::Pi, s * k * 4),
-            (Readback::Edges, edges),
-        ];
         let bytes = self.submit_and_read(encoder, &copies)?;
         self.stats.submissions += 1;
-        let (traj_b, rest) = bytes.split_at(traj as usize);
-        let (scale_b, rest) = rest.split_at(traj as usize);
-        let (pi_b, edges_b) = rest.split_at((s * k * 4) as usize);
+        let (traj_b, rest) = bytes.split_at(traj);
+        let (scale_b, rest) = rest.split_at(scale);
+        let (pi_b, edges_b) = rest.split_at(pi);
         out.traj = floats(traj_b);
         out.scale = floats(scale_b);
         out.pi = floats(pi_b);

@@ -3,9 +3,30 @@
 //! (binding number, resource, access). Bind-group layouts, bind groups and the check against
 //! the WGSL source (`check`, run by the tests on every kernel) all read that one table, so two
 //! same-sized buffers swapped in a list fail a test instead of computing wrong numbers.
-//! `workgroup_bytes` derives a kernel's workgroup memory from its source.
+//! `workgroup_bytes` derives a kernel's workgroup memory from its source. Each per-batch
+//! resource knows its size from the batch's shape (`Resource::bytes`).
 
+use super::upload::{AnchorRecord, LaneRecord, SceneRecord};
 use crate::error::{Error, Result};
+use crate::model::HIDDEN;
+
+/// Bytes reserved per params record in the params buffer (a multiple of every adapter's
+/// uniform offset alignment, which WebGPU caps at 256).
+pub const PARAMS_RECORD: u64 = 512;
+
+/// The sizes of the batch being run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BatchShape {
+    pub scenes: usize,
+    pub modes: usize,
+    pub steps: usize,
+    pub segments: usize,
+    pub embed_dim: usize,
+    pub max_iterations: usize,
+    pub lane_points: usize,
+    /// Params records one submission writes (an iteration's ops, `ops::Op::iteration`).
+    pub records: usize,
+}
 
 /// A buffer the kernels bind, by what it holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -47,6 +68,63 @@ pub enum Resource {
 }
 
 impl Resource {
+    /// The resources that live per batch (grow buffers); the weights are uploaded once.
+    pub const BATCH: [Resource; 14] = [
+        Resource::Params,
+        Resource::Lanes,
+        Resource::Scenes,
+        Resource::Anchors,
+        Resource::ActiveScenes,
+        Resource::Embed,
+        Resource::Traj,
+        Resource::Scale,
+        Resource::StateX,
+        Resource::StateH,
+        Resource::Pi,
+        Resource::Scores,
+        Resource::Attended,
+        Resource::Edges,
+    ];
+
+    /// Whether its rows are an iteration's active scenes, in active-list order (else the
+    /// batch's scenes).
+    pub fn per_active(self) -> bool {
+        matches!(self, Self::Anchors | Self::Attended | Self::Scores)
+    }
+
+    /// Its bytes over `rows` rows of a batch shaped `shape` (the batch's scenes for a buffer's
+    /// size; an iteration's active scenes for what it writes of a `per_active` one); `None` for
+    /// the weights, whose size is the model's.
+    pub fn bytes(self, shape: &BatchShape, rows: usize) -> Option<u64> {
+        let r = rows as u64;
+        let (k, t, n) = (
+            shape.modes as u64,
+            shape.steps as u64,
+            shape.segments as u64,
+        );
+        let (h, d, i) = (
+            HIDDEN as u64,
+            shape.embed_dim as u64,
+            shape.max_iterations as u64,
+        );
+        let f32 = 4;
+        Some(match self {
+            Self::Weights | Self::Weights4 | Self::NeighbourWeights => return None,
+            Self::Params => shape.records as u64 * PARAMS_RECORD,
+            Self::Lanes => shape.lane_points as u64 * size_of::<LaneRecord>() as u64,
+            Self::Scenes => r * size_of::<SceneRecord>() as u64,
+            Self::Anchors => r * n * k * size_of::<AnchorRecord>() as u64,
+            Self::ActiveScenes => r * 4,
+            Self::Embed => r * k * d * f32,
+            Self::Traj | Self::Scale => r * k * t * 2 * f32,
+            Self::StateX | Self::StateH | Self::Attended => r * k * h * f32,
+            Self::Pi => r * k * f32,
+            // Scores then logits (start: the scores only).
+            Self::Scores => 2 * r * k * f32,
+            Self::Edges => r * i * n * k * f32,
+        })
+    }
+
     /// The variable the WGSL sources declare for it.
     pub fn wgsl_name(self) -> &'static str {
         match self {
@@ -293,6 +371,12 @@ fn evaluate(
         }
         _ => None,
     }
+}
+
+/// `source` parsed, for the tests that read its structs.
+#[cfg(test)]
+pub fn parse_for_tests(source: &str) -> naga::Module {
+    parse("test", source).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// The size of the struct named `name` in `source`, bytes (to check a params mirror).

@@ -1,6 +1,8 @@
 //! Device buffers that live as long as the backend: each one only grows (a batch that fits the
 //! current capacity reuses it), and a generation counter tells the bind groups when to rebuild.
+//! Indexed by `Resource`; each one's size comes from the batch's shape (`Resource::bytes`).
 
+use super::bindings::{BatchShape, Resource};
 use super::context::GpuContext;
 use crate::error::{Error, Result};
 
@@ -77,96 +79,82 @@ fn allocate(
     })
 }
 
-/// Every per-batch buffer of the GPU backend.
+/// Every buffer of the GPU backend, by the resource it holds: the per-batch ones (grow
+/// buffers sized from the batch's shape), the weights (uploaded once) and the staging buffer
+/// every read-back goes through.
 pub struct BatchBuffers {
-    /// `[S, K, T, 2]` current trajectories, agent frame.
-    pub traj: GrowBuffer,
-    /// `[S, K, T, 2]` Laplace scales of the last iteration run.
-    pub scale: GrowBuffer,
-    /// `[S, K]` logits of the last iteration run.
-    pub pi: GrowBuffer,
-    /// `[S, I', N, K]` neighbour counts.
-    pub edges: GrowBuffer,
-    /// `[S, K, H]` query states and score-GRU states.
-    pub x: GrowBuffer,
-    pub h: GrowBuffer,
-    /// `[A, K, H]` attention outputs of the block being run.
-    pub attended: GrowBuffer,
-    /// `[S, K, D]` backbone embeddings.
-    pub embed: GrowBuffer,
-    /// `[S]` scene records (origin, heading rotation, lane range).
-    pub scenes: GrowBuffer,
-    /// `[L]` lane-point records.
-    pub lanes: GrowBuffer,
-    /// `[A]` active scene list of the iteration.
-    pub active: GrowBuffer,
-    /// `[A, N, K]` anchor records.
-    pub anchors: GrowBuffer,
-    /// `[A, K]` scores, then `[A, K]` logits, for the scheduler (start: `[S, K]` scores).
-    pub scores: GrowBuffer,
+    grow: Vec<(Resource, GrowBuffer)>,
+    weights: wgpu::Buffer,
+    neighbour_weights: wgpu::Buffer,
     /// Host-visible copy target for every read-back.
-    pub staging: GrowBuffer,
-    /// Params records of one submission.
-    pub params: GrowBuffer,
+    staging: GrowBuffer,
     /// Bumped whenever a buffer is replaced.
     pub generation: u64,
 }
 
 impl BatchBuffers {
-    pub fn new(ctx: &GpuContext) -> Self {
+    /// Empty per-batch buffers beside the weights (`weights` storage, `neighbour_weights`
+    /// uniform).
+    pub fn new(ctx: &GpuContext, weights: wgpu::Buffer, neighbour_weights: wgpu::Buffer) -> Self {
         use wgpu::BufferUsages as U;
         let storage = U::STORAGE | U::COPY_DST | U::COPY_SRC;
+        let grow = Resource::BATCH
+            .iter()
+            .map(|&r| {
+                let usage = if r == Resource::Params {
+                    U::UNIFORM | U::COPY_DST
+                } else {
+                    storage
+                };
+                (r, GrowBuffer::new(ctx, r.wgsl_name(), usage))
+            })
+            .collect();
         Self {
-            traj: GrowBuffer::new(ctx, "traj", storage),
-            scale: GrowBuffer::new(ctx, "scale", storage),
-            pi: GrowBuffer::new(ctx, "pi", storage),
-            edges: GrowBuffer::new(ctx, "edges", storage),
-            x: GrowBuffer::new(ctx, "x", storage),
-            h: GrowBuffer::new(ctx, "h", storage),
-            attended: GrowBuffer::new(ctx, "attended", storage),
-            embed: GrowBuffer::new(ctx, "embed", storage),
-            scenes: GrowBuffer::new(ctx, "scenes", storage),
-            lanes: GrowBuffer::new(ctx, "lanes", storage),
-            active: GrowBuffer::new(ctx, "active", storage),
-            anchors: GrowBuffer::new(ctx, "anchors", storage),
-            scores: GrowBuffer::new(ctx, "scores", storage),
+            grow,
+            weights,
+            neighbour_weights,
             staging: GrowBuffer::new(ctx, "staging", U::MAP_READ | U::COPY_DST),
-            params: GrowBuffer::new(ctx, "params", U::UNIFORM | U::COPY_DST),
             generation: 0,
         }
     }
 
-    /// Sizes every buffer for `scenes` scenes and `lane_points` lane points.
+    /// The buffer that holds `resource`.
+    pub fn buffer(&self, resource: Resource) -> &wgpu::Buffer {
+        match resource {
+            Resource::Weights | Resource::Weights4 => &self.weights,
+            Resource::NeighbourWeights => &self.neighbour_weights,
+            _ => self
+                .grow
+                .iter()
+                .find(|(r, _)| *r == resource)
+                .map(|(_, b)| b.buffer())
+                .unwrap_or(&self.weights),
+        }
+    }
+
+    pub fn staging(&self) -> &wgpu::Buffer {
+        self.staging.buffer()
+    }
+
+    /// Makes room for `bytes` of `resource` (a per-batch one), bumping the generation when the
+    /// buffer is replaced.
+    pub fn ensure_bytes(&mut self, ctx: &GpuContext, resource: Resource, bytes: u64) -> Result<()> {
+        if let Some((_, buffer)) = self.grow.iter_mut().find(|(r, _)| *r == resource)
+            && buffer.ensure(ctx, bytes)?
+        {
+            self.generation += 1;
+        }
+        Ok(())
+    }
+
+    /// Sizes every per-batch buffer, and the staging buffer, for a batch shaped `shape`.
     pub fn ensure(&mut self, ctx: &GpuContext, shape: &BatchShape) -> Result<()> {
-        let s = shape.scenes as u64;
-        let (k, t, n, d) = (
-            shape.modes as u64,
-            shape.steps as u64,
-            shape.segments as u64,
-            shape.embed_dim as u64,
-        );
-        let h = crate::model::HIDDEN as u64;
-        let i = shape.max_iterations.max(1) as u64;
-        let wants: [(&mut GrowBuffer, u64); 13] = [
-            (&mut self.traj, s * k * t * 2 * 4),
-            (&mut self.scale, s * k * t * 2 * 4),
-            (&mut self.pi, s * k * 4),
-            (&mut self.edges, s * i * n * k * 4),
-            (&mut self.x, s * k * h * 4),
-            (&mut self.h, s * k * h * 4),
-            (&mut self.attended, s * k * h * 4),
-            (&mut self.embed, s * k * d * 4),
-            (&mut self.scenes, s * SCENE_BYTES),
-            (&mut self.lanes, shape.lane_points as u64 * LANE_BYTES),
-            (&mut self.active, s * 4),
-            (&mut self.anchors, s * n * k * ANCHOR_BYTES),
-            (&mut self.scores, 2 * s * k * 4),
-        ];
         let mut replaced = false;
-        for (buffer, bytes) in wants {
+        for (resource, buffer) in &mut self.grow {
+            let bytes = resource.bytes(shape, shape.scenes).unwrap_or(0);
             replaced |= buffer.ensure(ctx, bytes)?;
         }
-        replaced |= self.staging.ensure(ctx, shape.readback_bytes())?;
+        replaced |= self.staging.ensure(ctx, readback_bytes(shape))?;
         if replaced {
             self.generation += 1;
         }
@@ -174,31 +162,19 @@ impl BatchBuffers {
     }
 }
 
-/// Bytes of one scene record (`Scene` in the shaders).
-pub const SCENE_BYTES: u64 = 32;
-/// Bytes of one lane-point record (`Lane` in the shaders).
-pub const LANE_BYTES: u64 = 24;
-/// Bytes of one anchor record (`Anchor` in the shaders).
-pub const ANCHOR_BYTES: u64 = 32;
+/// What `finish` reads back together at the end.
+pub const FINISH_READS: [Resource; 4] = [
+    Resource::Traj,
+    Resource::Scale,
+    Resource::Pi,
+    Resource::Edges,
+];
 
-/// The sizes of the batch being run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct BatchShape {
-    pub scenes: usize,
-    pub modes: usize,
-    pub steps: usize,
-    pub segments: usize,
-    pub embed_dim: usize,
-    pub max_iterations: usize,
-    pub lane_points: usize,
-}
-
-impl BatchShape {
-    /// traj, scale, pi and edges, read back together at the end.
-    pub fn readback_bytes(&self) -> u64 {
-        let (s, k, t) = (self.scenes as u64, self.modes as u64, self.steps as u64);
-        let per_traj = s * k * t * 2 * 4;
-        let edges = s * self.max_iterations.max(1) as u64 * self.segments as u64 * k * 4;
-        2 * per_traj + s * k * 4 + edges
-    }
+/// The staging bytes a batch needs: every `finish` read together, and any one resource alone (a
+/// trace's reads).
+pub fn readback_bytes(shape: &BatchShape) -> u64 {
+    let of = |r: Resource| r.bytes(shape, shape.scenes).unwrap_or(0);
+    let together: u64 = FINISH_READS.iter().map(|&r| of(r)).sum();
+    let alone = Resource::BATCH.iter().map(|&r| of(r)).max().unwrap_or(0);
+    together.max(alone)
 }

@@ -5,7 +5,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::bindings::{Binding, Resource, read, window, write};
-use super::pipelines::{HEAD, KernelSpec, PARAMS_RECORD};
+use super::pipelines::{Grid, HEAD, KernelOp, KernelSpec, PARAMS_RECORD};
 use super::weights::{MlpAt, QualityAt, SharedAt};
 use crate::model::HIDDEN;
 
@@ -18,14 +18,22 @@ pub struct HeadParams {
     /// Offset of `pos_embed[i + 1]`, words.
     pub pos_embed: u32,
     /// A: the logits follow the `[A, K]` scores in the scores buffer.
-    pub active: u32,
+    pub active_count: u32,
     pub _pad: u32,
     pub logit: MlpAt,
     pub quality: QualityAt,
 }
 
+/// One workgroup per (mode, active scene); writes the scores and logits for the scheduler.
+pub const OP: KernelOp = KernelOp {
+    label: "head",
+    bindings: BINDINGS,
+    grid: Grid::PerMode,
+    output: Resource::Scores,
+};
+
 /// head.wgsl's bindings.
-pub const BINDINGS: &[Binding] = &[
+const BINDINGS: &[Binding] = &[
     window(0, Resource::Params, PARAMS_RECORD),
     read(1, Resource::Weights),
     read(2, Resource::ActiveScenes),
@@ -38,14 +46,14 @@ pub const BINDINGS: &[Binding] = &[
 
 /// head.wgsl after the shared helpers. One workgroup per (mode, active scene).
 pub fn spec() -> KernelSpec {
-    KernelSpec::new("head", true, &[HEAD], BINDINGS)
+    KernelSpec::new(OP.label, true, &[HEAD], BINDINGS)
 }
 
 pub fn params(shared: &SharedAt, iteration: usize, active: usize, modes: usize) -> HeadParams {
     HeadParams {
         modes: modes as u32,
         pos_embed: shared.pos_embed + ((iteration + 1) * HIDDEN) as u32,
-        active: active as u32,
+        active_count: active as u32,
         _pad: 0,
         logit: shared.logit,
         quality: shared.quality,

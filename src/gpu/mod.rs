@@ -1,11 +1,14 @@
 //! The GPU path: the model's kernels in WGSL (`shaders/`, one op per file) on any wgpu adapter,
 //! each with its dispatcher here, and a `Backend` that runs only the scenes still refining.
-//! Layers: `adapter` (finding and choosing adapters), `context` (device and limits), `buffers`
-//! (grow-only device buffers), `weights` (parameter layout), `bindings` (what each kernel binds,
-//! checked against its WGSL), `pipelines` (sources, workgroup sizes, layouts), one dispatcher per
-//! kernel, `neighbour_code` (the per-neighbour code specialised to a segment block's weights, for
-//! software adapters), `groups` (bind groups), `backend` (the scheduler's side), `trace` (an iteration kernel by kernel, for
-//! parity tests).
+//! Layers: `adapter` (finding and choosing adapters), `context` (device and limits), `upload`
+//! (the records mirrored from the WGSL), `bindings` (the resources, their sizes, what each kernel
+//! binds, checked against its WGSL), `buffers` (grow-only device buffers by resource), `weights`
+//! (parameter layout), `prelude` (the constants Rust and WGSL share, generated into every
+//! kernel), `pipelines` (sources, workgroup sizes, layouts), one dispatcher per kernel (each with
+//! its `OP`), `neighbour_code` (the per-neighbour code specialised to a segment block's weights,
+//! for software adapters), `ops` (the op list: an iteration's dispatches, the built kernels),
+//! `groups` (bind groups), `backend` (the scheduler's side), `trace` (an iteration kernel by
+//! kernel, for parity tests), `mirror` (tests: every Rust mirror against its WGSL struct).
 
 pub mod adapter;
 mod anchors;
@@ -16,8 +19,12 @@ mod buffers;
 mod context;
 mod groups;
 mod head;
+#[cfg(test)]
+mod mirror;
 mod neighbour_code;
+mod ops;
 mod pipelines;
+mod prelude;
 mod start;
 mod trace;
 mod update;

@@ -17,7 +17,7 @@ const QUADS: usize = HIDDEN / 4;
 const COMPONENTS: [&str; 4] = ["x", "y", "z", "w"];
 
 /// An exact WGSL f32 literal of `v` (hexadecimal), or an error for a value that is not finite.
-fn literal(v: f32, what: &str) -> Result<String> {
+pub fn literal(v: f32, what: &str) -> Result<String> {
     if !v.is_finite() {
         return Err(Error::Device(format!(
             "weight {what} is {v}: the specialised kernel needs finite weights"

@@ -5,6 +5,7 @@
 
 use super::bindings::{self, Access, Binding, Resource};
 use super::context::GpuContext;
+use super::prelude::prelude;
 use crate::error::{Error, Result};
 use crate::model::HIDDEN;
 
@@ -24,9 +25,7 @@ pub const OVERRIDES: [(&str, f64); 3] = [
     ("SUBGROUP_WIDTH", SUBGROUP_WIDTH as f64),
 ];
 
-/// Bytes reserved per params record in the params buffer (a multiple of every adapter's
-/// uniform offset alignment, which WebGPU caps at 256).
-pub const PARAMS_RECORD: u64 = 512;
+pub use super::bindings::PARAMS_RECORD;
 
 const COMMON: &str = include_str!("../../shaders/common.wgsl");
 pub const START: &str = include_str!("../../shaders/start.wgsl");
@@ -41,6 +40,37 @@ pub const TILE_ROWS_SUBGROUP: &str = include_str!("../../shaders/tile_rows_subgr
 pub const UPDATE: &str = include_str!("../../shaders/update.wgsl");
 pub const HEAD: &str = include_str!("../../shaders/head.wgsl");
 
+/// A kernel's entry in the op table.
+#[derive(Debug, Clone, Copy)]
+pub struct KernelOp {
+    /// The label its pipeline, its cost (`gpu_cost`) and its stage's kernel go by.
+    pub label: &'static str,
+    /// Its binding table (the per-neighbour attention kernel has its own, `PER_NEIGHBOUR_BINDINGS`).
+    pub bindings: &'static [Binding],
+    /// How many workgroups a dispatch over some rows (scenes or active scenes) takes.
+    pub grid: Grid,
+    /// The buffer it writes that its stage reads back (`gpu::trace`).
+    pub output: Resource,
+}
+
+/// A kernel's workgroup count rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Grid {
+    /// One workgroup per (mode, row): `[K, rows, 1]`.
+    PerMode,
+    /// `ELEMENTS` invocations per workgroup, one per (row, mode).
+    Elements,
+}
+
+impl Grid {
+    pub fn workgroups(self, rows: usize, modes: usize) -> [u32; 3] {
+        match self {
+            Grid::PerMode => [modes as u32, rows as u32, 1],
+            Grid::Elements => [(rows * modes).div_ceil(ELEMENTS as usize) as u32, 1, 1],
+        }
+    }
+}
+
 /// A kernel before it is built: its label, its whole WGSL text and its binding table.
 pub struct KernelSpec {
     pub label: &'static str,
@@ -49,14 +79,17 @@ pub struct KernelSpec {
 }
 
 impl KernelSpec {
-    /// `parts` joined after the shared helpers (`common.wgsl`) when `with_common`.
+    /// `parts` joined after the shared constants (`prelude`) and the shared helpers
+    /// (`common.wgsl`) when `with_common`.
     pub fn new(
         label: &'static str,
         with_common: bool,
         parts: &[&str],
         bindings: &'static [Binding],
     ) -> Self {
-        let mut all = Vec::with_capacity(parts.len() + 1);
+        let prelude = prelude();
+        let mut all = Vec::with_capacity(parts.len() + 2);
+        all.push(prelude.as_str());
         if with_common {
             all.push(COMMON);
         }

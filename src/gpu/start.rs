@@ -4,7 +4,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::bindings::{Binding, Resource, read, window, write};
-use super::pipelines::{KernelSpec, PARAMS_RECORD, START};
+use super::pipelines::{Grid, KernelOp, KernelSpec, PARAMS_RECORD, START};
 use super::weights::{LinearAt, QualityAt, SharedAt};
 
 /// Mirrors `StartParams` in start.wgsl.
@@ -23,8 +23,16 @@ pub struct StartParams {
     pub quality: QualityAt,
 }
 
+/// One workgroup per (mode, scene); writes the initial scores.
+pub const OP: KernelOp = KernelOp {
+    label: "start",
+    bindings: BINDINGS,
+    grid: Grid::PerMode,
+    output: Resource::Scores,
+};
+
 /// start.wgsl's bindings.
-pub const BINDINGS: &[Binding] = &[
+const BINDINGS: &[Binding] = &[
     window(0, Resource::Params, PARAMS_RECORD),
     read(1, Resource::Weights),
     read(2, Resource::Embed),
@@ -36,7 +44,7 @@ pub const BINDINGS: &[Binding] = &[
 
 /// start.wgsl after the shared helpers. One workgroup per (mode, scene).
 pub fn spec() -> KernelSpec {
-    KernelSpec::new("start", true, &[START], BINDINGS)
+    KernelSpec::new(OP.label, true, &[START], BINDINGS)
 }
 
 pub fn params(shared: &SharedAt, scenes: usize, modes: usize, embed_dim: usize) -> StartParams {

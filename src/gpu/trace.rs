@@ -1,85 +1,85 @@
-//! An iteration kernel by kernel: every dispatch in its own submission, its output read back
-//! and laid out as the CPU reference's stages (`cpu::stages`), so a parity test names the first
-//! kernel whose output differs. For tests and debugging; `iterate` runs the same dispatches in
-//! one submission.
+//! An iteration kernel by kernel: every op in its own submission, its output read back and laid
+//! out as the CPU reference's stages (`cpu::stages`), so a parity test names the first kernel
+//! whose output differs. It walks the stages in order (`Stage::iteration`): a stage with an op
+//! runs it and reads the op's output; the trajectories have no op and are read as the updates
+//! left them. For tests and debugging; `iterate` runs the same ops in one submission.
 
-use super::backend::{GpuBackend, Readback, floats};
-use super::buffers::ANCHOR_BYTES;
-use crate::cpu::stages::{StageOutput, stage_names};
+use super::backend::{GpuBackend, floats};
+use super::bindings::Resource;
+use super::ops::Op;
+use super::upload::AnchorRecord;
+use crate::cpu::stages::{Stage, StageOutput};
 use crate::error::{Error, Result};
-use crate::model::HIDDEN;
 use crate::schedule::Iterated;
 
 impl GpuBackend {
-    /// `Backend::iterate`, one kernel at a time; also returns every kernel's output over the
-    /// active scenes (`cpu::stages::stage_names` order).
+    /// `Backend::iterate`, one kernel at a time; also returns every stage's output over the
+    /// active scenes (`Stage::iteration` order).
     pub fn iterate_traced(
         &mut self,
         iteration: usize,
         active: &[u32],
     ) -> Result<(Iterated, Vec<StageOutput>)> {
-        let Some(offsets) = self.prepare_iteration(iteration, active)? else {
+        let Some(dispatches) = self.prepare_iteration(iteration, active)? else {
             return Ok((Iterated::default(), Vec::new()));
         };
         let shape = self.shape()?;
-        let (a, k, t) = (active.len(), shape.modes, shape.steps);
-        let (s, n) = (shape.scenes, self.config.segments);
-        let rows = |values: Vec<f32>, per_scene: usize| -> Vec<f32> {
-            active
-                .iter()
-                .flat_map(|&scene| {
-                    let at = scene as usize * per_scene;
-                    values[at..at + per_scene].to_vec()
-                })
-                .collect()
-        };
-        let mut outputs = Vec::new();
+        let a = active.len();
+        let mut stages = Vec::new();
         let mut submissions = 0;
-        let last_update = 2 * n;
-        for (i, d) in self.dispatches(&offsets, a, k)?.into_iter().enumerate() {
+        for stage in Stage::iteration(self.config.segments) {
             let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-            {
-                let mut pass = encoder.begin_compute_pass(&Default::default());
-                d.kernel
-                    .record(&mut pass, d.group, &d.offsets, d.workgroups);
-            }
-            let bytes = match d.output {
-                Readback::Anchors => (a * n * k) as u64 * ANCHOR_BYTES,
-                Readback::Attended => (a * k * HIDDEN * 4) as u64,
-                Readback::StateX => (s * k * HIDDEN * 4) as u64,
-                Readback::Scores => (2 * a * k * 4) as u64,
-                other => {
-                    return Err(Error::Device(format!("no trace of {other:?}")));
+            let read = match Op::of_stage(stage) {
+                Some(op) => {
+                    let d = dispatches.iter().find(|d| d.op == op).ok_or_else(|| {
+                        Error::Device(format!("the iteration has no {op:?} dispatch"))
+                    })?;
+                    self.record(&mut encoder, std::slice::from_ref(d))?;
+                    op.kernel().output
                 }
+                None => Resource::Traj,
             };
-            let values = floats(&self.submit_and_read(encoder, &[(d.output, bytes)])?);
+            let rows = if read.per_active() { a } else { shape.scenes };
+            let bytes = read.bytes(&shape, rows).unwrap_or(0);
+            let values = floats(&self.submit_and_read(encoder, &[(read, bytes)])?);
             submissions += 1;
-            outputs.push(match d.output {
-                // Each record: position, heading (cos, sin), radius, scene, padding.
-                Readback::Anchors => values
-                    .chunks_exact(ANCHOR_BYTES as usize / 4)
-                    .flat_map(|r| r[..5].to_vec())
-                    .collect(),
-                Readback::StateX => rows(values, k * HIDDEN),
-                _ => values,
-            });
-            if i == last_update {
-                // After the last block's update: the trajectories.
-                let encoder = self.ctx.device.create_command_encoder(&Default::default());
-                let bytes = (s * k * t * 2 * 4) as u64;
-                let traj = floats(&self.submit_and_read(encoder, &[(Readback::Traj, bytes)])?);
-                submissions += 1;
-                outputs.push(rows(traj, k * t * 2));
-            }
+            let values = if read == Resource::Anchors {
+                // Each record's position, heading (cos, sin) and radius.
+                let records: Vec<AnchorRecord> = bytemuck::pod_collect_to_vec(&values);
+                records
+                    .iter()
+                    .flat_map(|r| {
+                        [
+                            r.position[0],
+                            r.position[1],
+                            r.heading[0],
+                            r.heading[1],
+                            r.radius,
+                        ]
+                    })
+                    .collect()
+            } else if read.per_active() {
+                values
+            } else {
+                // Per scene of the batch: the active scenes' rows, in active-list order.
+                let per_scene = values.len() / shape.scenes.max(1);
+                active
+                    .iter()
+                    .flat_map(|&scene| {
+                        let at = scene as usize * per_scene;
+                        values[at..at + per_scene].to_vec()
+                    })
+                    .collect()
+            };
+            stages.push(StageOutput { stage, values });
         }
-        self.count_iteration(a, submissions);
-        let mut scores = outputs.last().cloned().unwrap_or_default();
-        let pi = scores.split_off(a * k);
-        let stages = stage_names(n)
-            .into_iter()
-            .zip(outputs)
-            .map(|(stage, values)| StageOutput { stage, values })
-            .collect();
+        self.count_iteration(a, dispatches.len(), submissions);
+        let mut scores = stages
+            .iter()
+            .find(|s| s.stage == Stage::Head)
+            .map(|s| s.values.clone())
+            .unwrap_or_default();
+        let pi = scores.split_off(a * shape.modes);
         Ok((Iterated { scores, pi }, stages))
     }
 }

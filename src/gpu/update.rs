@@ -4,7 +4,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::bindings::{Binding, Resource, read, window, write};
-use super::pipelines::{KernelSpec, PARAMS_RECORD, UPDATE};
+use super::pipelines::{Grid, KernelOp, KernelSpec, PARAMS_RECORD, UPDATE};
 use super::weights::{BlockAt, MlpAt, SharedAt, UpdateAt};
 use crate::model::{HIDDEN, ModelConfig};
 
@@ -28,8 +28,16 @@ pub struct UpdateParams {
     pub scale: MlpAt,
 }
 
+/// One workgroup per (mode, active scene); writes the state (and the trajectories and scales).
+pub const OP: KernelOp = KernelOp {
+    label: "update",
+    bindings: BINDINGS,
+    grid: Grid::PerMode,
+    output: Resource::StateX,
+};
+
 /// update.wgsl's bindings.
-pub const BINDINGS: &[Binding] = &[
+const BINDINGS: &[Binding] = &[
     window(0, Resource::Params, PARAMS_RECORD),
     read(1, Resource::Weights),
     read(2, Resource::ActiveScenes),
@@ -42,7 +50,7 @@ pub const BINDINGS: &[Binding] = &[
 
 /// update.wgsl after the shared helpers. One workgroup per (mode, active scene).
 pub fn spec() -> KernelSpec {
-    KernelSpec::new("update", true, &[UPDATE], BINDINGS)
+    KernelSpec::new(OP.label, true, &[UPDATE], BINDINGS)
 }
 
 pub fn params(

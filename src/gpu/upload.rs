@@ -1,5 +1,6 @@
 //! Host-side records for the per-batch buffers, byte for byte as the shaders declare them
-//! (`Scene` and `Lane` in anchors.wgsl / attend.wgsl).
+//! (`Scene` and `Anchor` in geometry.wgsl, `Lane` in attend_io.wgsl), and the anchor records
+//! the anchors kernel writes (read back by the trace).
 
 use bytemuck::{Pod, Zeroable};
 
@@ -30,6 +31,21 @@ pub struct LaneRecord {
     /// Bit 0 intersection, bits 1-2 turn direction, bit 3 traffic control.
     pub flags: u32,
     pub _pad: u32,
+}
+
+/// Mirrors `Anchor` (written by the anchors kernel).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+pub struct AnchorRecord {
+    /// Scene frame, metres.
+    pub position: [f32; 2],
+    /// `(cos, sin)` of the anchor heading.
+    pub heading: [f32; 2],
+    /// Metres.
+    pub radius: f32,
+    /// Batch index of its scene.
+    pub scene: u32,
+    pub _pad: [u32; 2],
 }
 
 pub fn scene_records(batch: &SceneBatch) -> Result<Vec<SceneRecord>> {
@@ -65,16 +81,4 @@ pub fn lane_records(batch: &SceneBatch) -> Vec<LaneRecord> {
             _pad: 0,
         })
         .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::gpu::buffers::{LANE_BYTES, SCENE_BYTES};
-
-    #[test]
-    fn records_match_the_shader_strides() {
-        assert_eq!(size_of::<SceneRecord>() as u64, SCENE_BYTES);
-        assert_eq!(size_of::<LaneRecord>() as u64, LANE_BYTES);
-    }
 }

@@ -113,10 +113,39 @@ pub struct SharedAt {
     pub quality: QualityAt,
 }
 
-/// Words in one block's neighbour region (see `attend.wgsl`): the two lane-point input layers
-/// (2 x 80 vec4), their second layers (2 x 1024), the three categorical tables (112), the
-/// aggregation LayerNorm, Linear and LayerNorm (1104); 3424 vec4 in all.
-pub const NEIGHBOUR_WORDS: usize = 3424 * 4;
+/// One block's neighbour region, in the order `attend.wgsl` reads it: each part's WGSL constant
+/// (its vec4 offset, declared by the generated prelude, `prelude.rs`) and its vec4s. The two
+/// lane-point input layers (W^T rows x, y; bias; LN gamma; LN beta), their second layers
+/// (W^T), the three categorical tables, the aggregation LayerNorm, Linear (W^T) and LayerNorm.
+pub const NEIGHBOUR_REGION: [(&str, usize); 13] = [
+    ("IN0", 80),
+    ("IN1", 80),
+    ("SECOND0", 1024),
+    ("SECOND1", 1024),
+    ("E_INT", 32),
+    ("E_TURN", 48),
+    ("E_TC", 32),
+    ("AGG_G", 16),
+    ("AGG_B", 16),
+    ("AGG_W", 1024),
+    ("AGG_BIAS", 16),
+    ("OUT_G", 16),
+    ("OUT_B", 16),
+];
+
+/// vec4s in one block's neighbour region.
+pub const NEIGHBOUR_VEC4: usize = {
+    let mut total = 0;
+    let mut i = 0;
+    while i < NEIGHBOUR_REGION.len() {
+        total += NEIGHBOUR_REGION[i].1;
+        i += 1;
+    }
+    total
+};
+
+/// Words in one block's neighbour region.
+pub const NEIGHBOUR_WORDS: usize = NEIGHBOUR_VEC4 * 4;
 
 /// Byte stride between neighbour regions (uniform offsets must be 256-byte aligned).
 pub const NEIGHBOUR_STRIDE_BYTES: u64 = (NEIGHBOUR_WORDS as u64 * 4).div_ceil(256) * 256;
@@ -207,27 +236,36 @@ fn transpose(l: &Linear) -> Vec<f32> {
         .collect()
 }
 
-/// One block's neighbour region, in the order `attend.wgsl` reads it.
+/// One block's neighbour region, the parts of `NEIGHBOUR_REGION` in its order.
 fn neighbour_region(block: &crate::model::SegmentBlock) -> Vec<f32> {
-    let mut r = Vec::with_capacity(NEIGHBOUR_WORDS);
-    for m in &block.input_mlps[..2] {
-        r.extend(transpose(&m.first)); // [2][64]
-        r.extend(&m.first.bias);
-        r.extend(&m.norm.weight);
-        r.extend(&m.norm.bias);
+    let input_layer = |m: &Mlp| {
+        let mut part = transpose(&m.first); // [2][64]
+        part.extend(&m.first.bias);
+        part.extend(&m.norm.weight);
+        part.extend(&m.norm.bias);
+        part
+    };
+    let [m0, m1] = [&block.input_mlps[0], &block.input_mlps[1]];
+    let parts: [Vec<f32>; NEIGHBOUR_REGION.len()] = [
+        input_layer(m0),
+        input_layer(m1),
+        transpose(&m0.second), // [64][64]
+        transpose(&m1.second),
+        block.intersection_embed.clone(),
+        block.turn_direction_embed.clone(),
+        block.traffic_control_embed.clone(),
+        block.aggr_norm_in.weight.clone(),
+        block.aggr_norm_in.bias.clone(),
+        transpose(&block.aggr_linear),
+        block.aggr_linear.bias.clone(),
+        block.aggr_norm_out.weight.clone(),
+        block.aggr_norm_out.bias.clone(),
+    ];
+    let mut r = Vec::with_capacity(NEIGHBOUR_STRIDE_BYTES as usize / 4);
+    for (part, (name, vec4s)) in parts.iter().zip(NEIGHBOUR_REGION) {
+        debug_assert_eq!(part.len(), 4 * vec4s, "neighbour region part {name}");
+        r.extend(part);
     }
-    for m in &block.input_mlps[..2] {
-        r.extend(transpose(&m.second)); // [64][64]
-    }
-    r.extend(&block.intersection_embed);
-    r.extend(&block.turn_direction_embed);
-    r.extend(&block.traffic_control_embed);
-    r.extend(&block.aggr_norm_in.weight);
-    r.extend(&block.aggr_norm_in.bias);
-    r.extend(transpose(&block.aggr_linear));
-    r.extend(&block.aggr_linear.bias);
-    r.extend(&block.aggr_norm_out.weight);
-    r.extend(&block.aggr_norm_out.bias);
     debug_assert_eq!(r.len(), NEIGHBOUR_WORDS);
     r.resize(NEIGHBOUR_STRIDE_BYTES as usize / 4, 0.0);
     r

@@ -21,7 +21,7 @@ pub struct RunCounts {
     /// N.
     pub segments: u64,
     /// Iterations with at least one active scene, summed over batches: each is one submission
-    /// of `2 + 2N` dispatches.
+    /// of the iteration's ops (anchors, attend and update per block, head).
     pub iteration_dispatches: u64,
     /// (active scene, iteration) pairs: sum over iterations of the active count A.
     pub scene_iterations: u64,

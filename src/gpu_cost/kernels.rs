@@ -1,5 +1,6 @@
 //! FLOPs and device-memory bytes of each GPU kernel for a run's counts, read off the shaders'
-//! access patterns (`shaders/*.wgsl`; dispatch counts from `src/gpu/backend.rs`).
+//! access patterns (`shaders/*.wgsl`); dispatches per iteration counted from the iteration's
+//! stages (`cpu::stages::Stage::iteration`, the GPU's op list, `src/gpu/ops.rs`).
 //!
 //! - `flops` are what the kernel executes (multiply-adds x 2, as `crate::flops` counts them;
 //!   norms, activations, exponentials and the retrieval's distance tests are not counted).
@@ -19,17 +20,39 @@
 //!   least as long as its slowest workgroup.
 
 use super::counts::{RunCounts, TILE_ROWS};
+use crate::cpu::stages::Stage;
 use crate::flops::MultiplyAdds;
 use crate::model::{HIDDEN, ModelConfig};
 
 const F32: u64 = 4;
-const LANE_RECORD: u64 = 24;
-const SCENE_RECORD: u64 = 32;
-const ANCHOR_RECORD: u64 = 32;
+// Record sizes and the neighbour region as the GPU path lays them out; this module builds
+// without the `gpu` feature, so `gpu::mirror`'s tests check each against the kernels' own.
+/// Bytes of a lane-point record (`Lane`).
+pub const LANE_RECORD: u64 = 24;
+/// Bytes of a scene record (`Scene`).
+pub const SCENE_RECORD: u64 = 32;
+/// Bytes of an anchor record (`Anchor`).
+pub const ANCHOR_RECORD: u64 = 32;
+/// Bytes of a params record.
+pub const PARAMS_RECORD: u64 = 512;
 /// vec4s of a block's neighbour region read per tile (all but the categorical tables) and once
 /// per anchor (the tables), `attend.wgsl` / `weights.rs`.
-const NEIGHBOUR_TILE_VEC4: u64 = 3312;
-const NEIGHBOUR_TABLE_VEC4: u64 = 112;
+pub const NEIGHBOUR_TILE_VEC4: u64 = 3312;
+pub const NEIGHBOUR_TABLE_VEC4: u64 = 112;
+
+/// Dispatches of the kernel `label` in one iteration of `segments` blocks.
+fn per_iteration(label: &str, segments: u64) -> u64 {
+    Stage::iteration(segments as usize)
+        .filter(|s| s.kernel() == Some(label))
+        .count() as u64
+}
+
+/// Dispatches (and params records) of one iteration of `segments` blocks.
+fn ops_per_iteration(segments: u64) -> u64 {
+    Stage::iteration(segments as usize)
+        .filter(|s| s.kernel().is_some())
+        .count() as u64
+}
 
 /// One kernel's work over a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -97,7 +120,7 @@ pub fn kernel_costs(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> Ve
     let anchor_bytes = units * (F32 + SCENE_RECORD + 2 * t * F32 + n * ANCHOR_RECORD);
     let anchor = KernelCost {
         kernel: "anchors",
-        dispatches: it,
+        dispatches: it * per_iteration("anchors", n),
         workgroups: c.anchor_groups,
         model_flops: 0,
         flops: 0,
@@ -115,7 +138,7 @@ pub fn kernel_costs(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> Ve
     let tile_macs = 2 * TILE_ROWS * 2 * h + 3 * TILE_ROWS * h * h + heads * TILE_ROWS * h;
     let quad_macs = 8 * h * 4;
     let attend_act = ANCHOR_RECORD + SCENE_RECORD + 2 * h * F32 + F32;
-    let attend_dispatches = it * n;
+    let attend_dispatches = it * per_iteration("attend", n);
     let attend = KernelCost {
         kernel: "attend",
         dispatches: attend_dispatches,
@@ -151,30 +174,32 @@ pub fn kernel_costs(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> Ve
         + 2 * mlp(h, out);
     let update_act = F32 + F32 * (3 * h + 3 * out);
     let update_flops = 2 * (m.per_anchor - h * h);
+    let update_dispatches = it * per_iteration("update", n);
     let update = KernelCost {
         kernel: "update",
-        dispatches: it * n,
+        dispatches: update_dispatches,
         workgroups: anchors,
         model_flops: anchors * update_flops,
         flops: anchors * update_flops,
-        bytes_l2: it * n * update_words * F32 + anchors * update_act,
+        bytes_l2: update_dispatches * update_words * F32 + anchors * update_act,
         bytes_dram: anchors * (update_words * F32 + update_act),
-        critical_flops: it * n * update_flops,
+        critical_flops: update_dispatches * update_flops,
     };
 
     // head: one workgroup per (active scene, mode); x and h in, h, the logit and two scores out.
     let head_words = h + mlp(h, 1) + 2 * linear(h, 3 * h) + mlp(h, 1);
     let head_act = F32 + F32 * (3 * h + 3);
     let head_flops = 2 * m.per_mode_iteration;
+    let head_dispatches = it * per_iteration("head", n);
     let head = KernelCost {
         kernel: "head",
-        dispatches: it,
+        dispatches: head_dispatches,
         workgroups: units,
         model_flops: units * head_flops,
         flops: units * head_flops,
-        bytes_l2: it * head_words * F32 + units * head_act,
+        bytes_l2: head_dispatches * head_words * F32 + units * head_act,
         bytes_dram: units * (head_words * F32 + head_act),
-        critical_flops: it * head_flops,
+        critical_flops: head_dispatches * head_flops,
     };
     let mut kernels = vec![start, anchor, attend, update, head];
     // A dispatch of few workgroups may not touch every weight it is charged for once.
@@ -185,11 +210,10 @@ pub fn kernel_costs(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> Ve
 }
 
 /// What crosses the bus: the batch up (trajectories, embeddings, scene and lane records, per
-/// iteration the active list and `2 + 2N` params records of 512 bytes), and back the initial
+/// iteration the active list and a params record of 512 bytes per op), and back the initial
 /// scores, per iteration the active scenes' scores and logits, and at the end the
 /// trajectories, scales, logits and edge counts.
 pub fn host_cost(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> HostCost {
-    const PARAMS_RECORD: u64 = 512;
     let (k, n) = (c.modes, c.segments);
     let traj = c.scenes * k * config.future_steps as u64 * 2 * F32;
     let upload = traj
@@ -198,7 +222,7 @@ pub fn host_cost(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> HostC
         + c.lane_points * LANE_RECORD
         + c.batches * PARAMS_RECORD
         + c.scene_iterations * F32
-        + c.iteration_dispatches * (2 + 2 * n) * PARAMS_RECORD;
+        + c.iteration_dispatches * ops_per_iteration(n) * PARAMS_RECORD;
     let readback = c.scenes * k * F32
         + c.scene_iterations * 2 * k * F32
         + 2 * traj

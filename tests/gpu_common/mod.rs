@@ -10,10 +10,21 @@ use smartrefine::scene::RefineOutput;
 
 use crate::common::{ATOL, RTOL, assert_close, assert_exact, max_abs_err};
 
+/// Whether a GPU test must fail rather than skip where no adapter exists
+/// (`SMARTREFINE_REQUIRE_GPU=1`, which CI sets wherever it installed an adapter).
+pub fn gpu_required() -> bool {
+    std::env::var("SMARTREFINE_REQUIRE_GPU").is_ok_and(|v| v == "1")
+}
+
 /// A GPU backend on the best adapter; `None` (and a line saying so) only where no adapter
-/// exists at all. An adapter that exists but fails is a test failure.
+/// exists at all, and then a failure under `SMARTREFINE_REQUIRE_GPU=1`. An adapter that exists
+/// but fails is a test failure.
 pub fn gpu_backend(weights: &Arc<Weights>) -> Option<GpuBackend> {
     if adapter::list().is_empty() {
+        assert!(
+            !gpu_required(),
+            "SMARTREFINE_REQUIRE_GPU=1, but there is no wgpu adapter on this machine"
+        );
         eprintln!("SKIPPED: no wgpu adapter on this machine (install mesa-vulkan-drivers)");
         return None;
     }

@@ -1,0 +1,52 @@
+//! The constants Rust and WGSL share, written once: `prelude` declares each as a WGSL `const`
+//! from the Rust value, and every kernel's source starts with it (`KernelSpec::new`), so no
+//! shader spells one of them out. The layer-norm epsilon and the Laplace scale floor are the
+//! model's (`model::LAYER_NORM_EPS`, `cpu::refine::MIN_SCALE`), the head count bound and the
+//! hidden width the kernels', the neighbour region's offsets the weight packer's
+//! (`weights::NEIGHBOUR_REGION`).
+
+use super::attend::MAX_HEADS;
+use super::neighbour_code::literal;
+use super::weights::{NEIGHBOUR_REGION, NEIGHBOUR_VEC4};
+use crate::cpu::refine::MIN_SCALE;
+use crate::model::{HIDDEN, LAYER_NORM_EPS};
+
+/// The WGSL `const` declarations of every shared constant.
+pub fn prelude() -> String {
+    let f32 = |v: f32| literal(v, "a shared constant").unwrap_or_else(|_| format!("{v:e}f"));
+    let mut s = String::from("// Shared with Rust, generated from it (src/gpu/prelude.rs).\n");
+    let mut u32 = |name: &str, v: usize| s.push_str(&format!("const {name}: u32 = {v}u;\n"));
+    u32("HIDDEN", HIDDEN);
+    u32("MAX_HEADS", MAX_HEADS);
+    // The neighbour region (vec4 offsets), as `weights::neighbour_region` lays it out.
+    u32("NEIGHBOUR_VEC4", NEIGHBOUR_VEC4);
+    let mut at = 0;
+    for &(name, vec4s) in &NEIGHBOUR_REGION {
+        u32(name, at);
+        at += vec4s;
+    }
+    s.push_str(&format!("const LN_EPS: f32 = {};\n", f32(LAYER_NORM_EPS)));
+    s.push_str(&format!(
+        "const MIN_SCALE: f32 = {};\n",
+        f32(MIN_SCALE as f32)
+    ));
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_prelude_declares_the_rust_values() {
+        let p = prelude();
+        assert!(p.contains("const HIDDEN: u32 = 64u;"), "{p}");
+        assert!(p.contains("const MAX_HEADS: u32 = 8u;"), "{p}");
+        assert!(p.contains("const NEIGHBOUR_VEC4: u32 = 3424u;"), "{p}");
+        assert!(p.contains("const SECOND1: u32 = 1184u;"), "{p}");
+        assert!(p.contains("const OUT_B: u32 = 3408u;"), "{p}");
+        // 1e-5 and 1e-3 as exact f32 hexadecimal literals.
+        assert!(p.contains(&format!("LN_EPS: f32 = {};", literal(1e-5, "").unwrap())));
+        assert!(p.contains(&format!("MIN_SCALE: f32 = {};", literal(1e-3, "").unwrap())));
+    }
+}
