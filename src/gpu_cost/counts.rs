@@ -52,10 +52,12 @@ pub struct RunCounts {
 impl RunCounts {
     /// The counts of one refined batch.
     pub fn of(batch: &SceneBatch, out: &RefineOutput) -> Result<Self> {
-        let s = out.scenes();
+        // Rows are agents; lane points are per scene, held once for all of its agents.
+        let s = out.agents();
         let (k, n, i_max) = (out.modes, out.segments, out.max_iterations);
-        if batch.scenes() != s
-            || batch.lane_offsets.len() != s + 1
+        let scenes = batch.scenes();
+        if batch.agents() != s
+            || batch.lane_offsets.len() != scenes + 1
             || out.iterations.len() != s
             || out.edges.len() != s * i_max * n * k
         {
@@ -68,7 +70,8 @@ impl RunCounts {
             .iter()
             .map(|&i| (i.max(0) as usize).min(i_max))
             .collect();
-        let lanes = |scene: usize| {
+        let lanes = |agent: usize| {
+            let scene = batch.scene_of(agent).min(scenes.saturating_sub(1));
             batch.lane_offsets[scene + 1].saturating_sub(batch.lane_offsets[scene]) as u64
         };
         let mut c = Self {
@@ -76,7 +79,7 @@ impl RunCounts {
             scenes: s as u64,
             modes: k as u64,
             segments: n as u64,
-            lane_points: batch.lane_offsets[s].saturating_sub(batch.lane_offsets[0]) as u64,
+            lane_points: batch.lane_offsets[scenes].saturating_sub(batch.lane_offsets[0]) as u64,
             edge_slots: out.edges.len() as u64,
             ..Self::default()
         };
@@ -89,8 +92,14 @@ impl RunCounts {
             c.anchor_groups += (a * k as u64).div_ceil(ANCHOR_GROUP);
             for segment in 0..n {
                 let mut most = 0;
+                // A scene's points once per dispatch, however many of its agents are active
+                // (they are in ascending order, a scene's together).
+                let mut last_scene = None;
                 for &scene in &active {
-                    c.lanes_per_dispatch += lanes(scene);
+                    if last_scene != Some(batch.scene_of(scene)) {
+                        last_scene = Some(batch.scene_of(scene));
+                        c.lanes_per_dispatch += lanes(scene);
+                    }
                     for mode in 0..k {
                         let e =
                             out.edges[((scene * i_max + i) * n + segment) * k + mode].max(0) as u64;

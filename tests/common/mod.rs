@@ -262,7 +262,11 @@ pub fn refine_on_cpu(
 /// agents (summing to its scene count) become one scene each, whose map is the group's lane
 /// points together. Every agent keeps its own frame, proposals and embeddings.
 pub fn grouped(batch: &SceneBatch, sizes: &[usize]) -> SceneBatch {
-    assert_eq!(sizes.iter().sum::<usize>(), batch.scenes(), "sizes cover the batch");
+    assert_eq!(
+        sizes.iter().sum::<usize>(),
+        batch.scenes(),
+        "sizes cover the batch"
+    );
     let mut out = batch.clone();
     out.lanes = Default::default();
     out.lane_offsets = vec![0];
