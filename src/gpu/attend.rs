@@ -18,8 +18,7 @@ use super::weights::{AttentionAt, BlockAt, LaneEmbedAt, NEIGHBOUR_STRIDE_BYTES, 
 use crate::error::{Error, Result};
 use crate::model::{HIDDEN, ModelConfig, SegmentBlock, Weights};
 
-/// Heads the kernel's workgroup arrays have room for.
-pub const MAX_HEADS: usize = 8;
+pub use super::prelude::MAX_HEADS;
 
 /// Mirrors `AttendParams` in attend.wgsl.
 #[repr(C)]

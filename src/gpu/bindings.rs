@@ -17,6 +17,8 @@ pub const PARAMS_RECORD: u64 = 512;
 /// The sizes of the batch being run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BatchShape {
+    /// Rows of the per-agent buffers (`S` in the layouts here): every agent of every scene, one
+    /// per scene in a one-agent batch. The lane points are per scene (`lane_points`).
     pub scenes: usize,
     pub modes: usize,
     pub steps: usize,

@@ -5,11 +5,13 @@
 //! hidden width the kernels', the neighbour region's offsets the weight packer's
 //! (`weights::NEIGHBOUR_REGION`).
 
-use super::attend::MAX_HEADS;
 use super::neighbour_code::literal;
 use super::weights::{NEIGHBOUR_REGION, NEIGHBOUR_VEC4};
 use crate::cpu::refine::MIN_SCALE;
 use crate::model::{HIDDEN, LAYER_NORM_EPS};
+
+/// Heads the attention kernels' workgroup arrays have room for.
+pub const MAX_HEADS: usize = 8;
 
 /// The WGSL `const` declarations of every shared constant.
 pub fn prelude() -> String {
