@@ -1,10 +1,11 @@
 //! Argoverse 2 motion forecasting, read natively: scenario parquet files (`scenario`), their
-//! maps (`map`), the focal agent's scene (`scene`), scene batches with the built-in backbone's
+//! maps (`map`), the focal agent's scene (`scene`), every scored agent's (`agents`), scene batches with the built-in backbone's
 //! proposals (`batch`), and challenge submissions (`submission`).
 //!
 //! A scenario folder holds `scenario_<id>.parquet` and `log_map_archive_<id>.json`, as the
 //! dataset ships them; a dataset root holds one such folder per scenario.
 
+mod agents;
 mod batch;
 mod error;
 mod lane_graph;
@@ -15,7 +16,8 @@ pub mod submission;
 
 use std::path::{Path, PathBuf};
 
-pub use batch::{Loaded, av2_batch, load_all};
+pub use agents::{AgentTrack, Agents, SCORED_CATEGORY, ScoredScene, scored_scene};
+pub use batch::{Loaded, av2_batch, av2_scored_batch, load_all, load_all_scored};
 pub use error::Av2Error;
 pub use map::{Av2Map, LaneSegment, read_map, turn_directions};
 pub use scenario::{ObjectState, Scenario, Track, read_scenario};
@@ -161,4 +163,18 @@ pub fn load(dir: &Path) -> Result<Av2Scenario, Av2Error> {
         map,
         scene,
     })
+}
+
+/// Reads the scenario folder `dir` and builds its scored scene (every scored agent).
+pub fn load_scored(dir: &Path) -> Result<(ScenarioFiles, ScoredScene), Av2Error> {
+    let files = locate(dir)?;
+    let scenario = read_scenario(&files.scenario)?;
+    let map = read_map(&files.map)?;
+    let scene = scored_scene(
+        &scenario,
+        &map,
+        &files.scenario.display().to_string(),
+        &files.map.display().to_string(),
+    )?;
+    Ok((files, scene))
 }

@@ -52,7 +52,7 @@ impl FocalScene {
     }
 }
 
-fn to_agent(origin: [f64; 2], heading: f64, p: [f64; 2]) -> [f64; 2] {
+pub(super) fn to_agent(origin: [f64; 2], heading: f64, p: [f64; 2]) -> [f64; 2] {
     let (sin, cos) = heading.sin_cos();
     let (dx, dy) = (p[0] - origin[0], p[1] - origin[1]);
     [cos * dx + sin * dy, -sin * dx + cos * dy]
@@ -160,7 +160,7 @@ pub fn focal_scene(
 
 /// Agent-frame positions of steps `first..first + count` and which are observed (a row with a
 /// finite position).
-fn steps(
+pub(super) fn steps(
     track: &Track,
     first: usize,
     count: usize,
@@ -176,7 +176,7 @@ fn steps(
 
 /// Invalid steps filled linearly between the valid ones around them; before the first valid
 /// step, the first valid position. Needs the last step valid.
-fn fill_gaps(points: &[[f64; 2]], valid: &[bool]) -> Vec<[f64; 2]> {
+pub(super) fn fill_gaps(points: &[[f64; 2]], valid: &[bool]) -> Vec<[f64; 2]> {
     let known: Vec<usize> = (0..points.len()).filter(|&i| valid[i]).collect();
     (0..points.len())
         .map(|i| {

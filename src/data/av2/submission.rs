@@ -3,6 +3,17 @@
 //! reads: `scenario_id` and `track_id` (UTF-8 strings), `probability` (double; a scenario's
 //! rows sum to 1), `predicted_trajectory_x` and `predicted_trajectory_y` (lists of 60 doubles,
 //! world coordinates). Columns are optional and lists three-level, as pandas writes them.
+//!
+//! One agent per scene (`append`): the scene's track, its K modes with their probabilities, in
+//! mode order. Several agents per scene (`append_agents`), the multi-agent protocol: K worlds
+//! per scenario, world w holding every agent's mode `order[w]`, where `order` sorts the modes of
+//! the scene's first agent (the focal track for `av2 --agents scored`) by its probability,
+//! highest first (equal ones by mode index); world w's probability is that agent's probability
+//! of mode `order[w]`, written on every row of world w. Rows go scenario by scenario, agent by
+//! agent, world by world. `from_parquet` sorts all rows by probability (not stably) before it
+//! groups them by track, so two worlds of one scenario with exactly equal probabilities may
+//! come back paired differently across its tracks; worlds of distinct probabilities come back
+//! as written.
 
 use std::sync::Arc;
 
@@ -14,7 +25,7 @@ use parquet::schema::parser::parse_message_type;
 
 use super::FUTURE_STEPS;
 use crate::error::{Error, Result};
-use crate::scene::SceneBatch;
+use crate::scene::{SceneBatch, SceneIdentity};
 
 /// The challenge's column names, in file order.
 pub const COLUMNS: [&str; 5] = [
@@ -52,7 +63,7 @@ pub struct Submission {
     pub bytes: Vec<u8>,
 }
 
-/// Per-scene mode probabilities in f64: `softmax(logits)`, or `prob` normalised.
+/// Per-agent mode probabilities in f64: `softmax(logits)`, or `prob` normalised.
 pub fn mode_probabilities(batch: &SceneBatch, logits: Option<&[f32]>) -> Vec<f64> {
     let k = batch.modes;
     let rows: Vec<Vec<f64>> = match (logits, &batch.prob) {
@@ -67,7 +78,8 @@ pub fn mode_probabilities(batch: &SceneBatch, logits: Option<&[f32]>) -> Vec<f64
             .chunks_exact(k)
             .map(|p| p.iter().map(|&v| f64::from(v)).collect())
             .collect(),
-        (None, None) => vec![vec![1.0; k]; batch.scenes()],
+        // One row per agent (`agent_heading` has one element per agent).
+        (None, None) => vec![vec![1.0; k]; batch.agent_heading.len()],
     };
     rows.into_iter()
         .flat_map(|r| {
@@ -132,7 +144,96 @@ impl<W: std::io::Write + Send> SubmissionWriter<W> {
         traj: &[f32],
         probabilities: &[f64],
     ) -> Result<()> {
-        let (s, k, t) = (batch.scenes(), batch.modes, batch.steps);
+        let ids = self.check(batch, traj, probabilities)?;
+        let mut rows = Rows::default();
+        let k = batch.modes;
+        for (scene, id) in ids.iter().enumerate() {
+            self.new_scenario(&id.scenario_id, "one focal track per scenario")?;
+            for mode in 0..k {
+                rows.push(batch, traj, scene, mode, probabilities[scene * k + mode]);
+            }
+        }
+        self.write(rows)?;
+        self.scenarios += ids.len();
+        Ok(())
+    }
+
+    /// Appends the scenes of a multi-agent `batch` (one row per agent in its per-agent tensors;
+    /// scene s owns agents `agent_offsets[s]..agent_offsets[s + 1]`) as K worlds per scenario
+    /// (see the file's header), with `traj` `[A, K, 60, 2]` (agent frame) and per-agent mode
+    /// probabilities `probabilities` `[A, K]`. The agents of a scene must share its scenario
+    /// and have distinct tracks; a scenario seen in an earlier chunk is an error.
+    pub fn append_agents(
+        &mut self,
+        batch: &SceneBatch,
+        agent_offsets: &[usize],
+        traj: &[f32],
+        probabilities: &[f64],
+    ) -> Result<()> {
+        let ids = self.check(batch, traj, probabilities)?;
+        let bad = |problem: String| Error::Input(format!("agent_offsets: {problem}"));
+        let a = ids.len();
+        match (agent_offsets.first(), agent_offsets.last()) {
+            (Some(0), Some(&last)) if last == a => {}
+            _ => {
+                return Err(bad(format!(
+                    "must run from 0 to the {a} agents of the batch, got {agent_offsets:?}"
+                )));
+            }
+        }
+        if let Some(s) = agent_offsets.windows(2).position(|w| w[1] <= w[0]) {
+            return Err(bad(format!(
+                "scene {s} has no agent (offsets {} then {}); every scene has at least one",
+                agent_offsets[s],
+                agent_offsets[s + 1]
+            )));
+        }
+        let k = batch.modes;
+        // Check every scene before any row is made.
+        for (s, w) in agent_offsets.windows(2).enumerate() {
+            let scene = &ids[w[0]..w[1]];
+            let scenario = &scene[0].scenario_id;
+            if let Some(other) = scene.iter().find(|id| id.scenario_id != *scenario) {
+                return Err(Error::Input(format!(
+                    "scene {s} holds agents of two scenarios ({scenario} and {}); a scene is one \
+                     scenario",
+                    other.scenario_id
+                )));
+            }
+            for (i, id) in scene.iter().enumerate() {
+                if scene[..i].iter().any(|o| o.track_id == id.track_id) {
+                    return Err(Error::Input(format!(
+                        "scenario {scenario}: track {} is two agents of its scene; a submission \
+                         has one trajectory set per track",
+                        id.track_id
+                    )));
+                }
+            }
+        }
+        let mut rows = Rows::default();
+        for w in agent_offsets.windows(2) {
+            let scenario = &ids[w[0]].scenario_id;
+            self.new_scenario(scenario, "one set of worlds per scenario")?;
+            let worlds = world_order(&probabilities[w[0] * k..(w[0] + 1) * k]);
+            for agent in w[0]..w[1] {
+                for &mode in &worlds {
+                    rows.push(batch, traj, agent, mode, probabilities[w[0] * k + mode]);
+                }
+            }
+        }
+        self.write(rows)?;
+        self.scenarios += agent_offsets.len() - 1;
+        Ok(())
+    }
+
+    /// The identities of `batch`, once its sizes agree with the predictions.
+    fn check<'b>(
+        &self,
+        batch: &'b SceneBatch,
+        traj: &[f32],
+        probabilities: &[f64],
+    ) -> Result<&'b [SceneIdentity]> {
+        let (a, k, t) = (batch.agent_heading.len(), batch.modes, batch.steps);
         let ids = batch.ids.as_ref().ok_or_else(|| {
             Error::Input(
                 "the scene batch has no scene identities (`scene_ids` metadata); make it with \
@@ -145,20 +246,10 @@ impl<W: std::io::Write + Send> SubmissionWriter<W> {
                 "the challenge takes {FUTURE_STEPS} future steps, the scene batch has T = {t}"
             )));
         }
-        if traj.len() != s * k * t * 2 || probabilities.len() != s * k {
+        if ids.len() != a || traj.len() != a * k * t * 2 || probabilities.len() != a * k {
             return Err(Error::Input(
                 "predictions and scene batch disagree in S, K or T".into(),
             ));
-        }
-        if let Some(dup) = ids
-            .iter()
-            .find(|id| !self.seen.insert(id.scenario_id.clone()))
-        {
-            return Err(Error::Input(format!(
-                "scenario {} appears twice in the scene batch; a submission has one focal track per \
-                 scenario",
-                dup.scenario_id
-            )));
         }
         if let Some(i) = probabilities.iter().position(|p| !p.is_finite()) {
             return Err(Error::Input(format!(
@@ -166,37 +257,39 @@ impl<W: std::io::Write + Send> SubmissionWriter<W> {
                 probabilities[i]
             )));
         }
+        Ok(ids)
+    }
 
-        let rows = s * k;
-        let mut scenario = Vec::with_capacity(rows);
-        let mut track = Vec::with_capacity(rows);
-        let mut xs = Vec::with_capacity(rows * t);
-        let mut ys = Vec::with_capacity(rows * t);
-        for (scene, id) in ids.iter().enumerate() {
-            let (origin, heading) = (batch.agent_origin[scene], batch.agent_heading[scene]);
-            for mode in 0..k {
-                scenario.push(ByteArray::from(id.scenario_id.as_str()));
-                track.push(ByteArray::from(id.track_id.as_str()));
-                let base = (scene * k + mode) * t * 2;
-                for step in 0..t {
-                    let p = [traj[base + step * 2], traj[base + step * 2 + 1]];
-                    let [x, y] = id.agent_to_world(origin, heading, p);
-                    xs.push(x);
-                    ys.push(y);
-                }
-            }
+    /// Notes `scenario` as written; an error when it was.
+    fn new_scenario(&mut self, scenario: &str, rule: &str) -> Result<()> {
+        if self.seen.insert(scenario.to_string()) {
+            return Ok(());
         }
-        if xs.iter().chain(&ys).any(|v| !v.is_finite()) {
+        Err(Error::Input(format!(
+            "scenario {scenario} appears twice in the scene batch; a submission has {rule}"
+        )))
+    }
+
+    /// Writes `rows` as one row group (none when empty).
+    fn write(&mut self, rows: Rows) -> Result<()> {
+        if rows.xs.iter().chain(&rows.ys).any(|v| !v.is_finite()) {
             return Err(Error::Input(
                 "a predicted trajectory has a non-finite point".into(),
             ));
         }
-        if rows > 0 {
-            self.row_group(&scenario, &track, probabilities, &xs, &ys, t)
-                .map_err(encoding)?;
+        let n = rows.scenario.len();
+        if n > 0 {
+            self.row_group(
+                &rows.scenario,
+                &rows.track,
+                &rows.probability,
+                &rows.xs,
+                &rows.ys,
+                FUTURE_STEPS,
+            )
+            .map_err(encoding)?;
         }
-        self.scenarios += s;
-        self.rows += rows;
+        self.rows += n;
         Ok(())
     }
 
@@ -248,6 +341,52 @@ impl<W: std::io::Write + Send> SubmissionWriter<W> {
         }
         group.close()?;
         Ok(())
+    }
+}
+
+/// The modes of `probabilities` (one agent's) from the most to the least probable, equal ones
+/// in mode order: the worlds of a multi-agent submission.
+pub fn world_order(probabilities: &[f64]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..probabilities.len()).collect();
+    order.sort_by(|&a, &b| probabilities[b].total_cmp(&probabilities[a]));
+    order
+}
+
+/// The columns of the rows to write.
+#[derive(Default)]
+struct Rows {
+    scenario: Vec<ByteArray>,
+    track: Vec<ByteArray>,
+    probability: Vec<f64>,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+}
+
+impl Rows {
+    /// The row of `agent`'s `mode` (world coordinates) with `probability`.
+    fn push(
+        &mut self,
+        batch: &SceneBatch,
+        traj: &[f32],
+        agent: usize,
+        mode: usize,
+        probability: f64,
+    ) {
+        let (k, t) = (batch.modes, batch.steps);
+        let Some(id) = batch.ids.as_ref().and_then(|ids| ids.get(agent)) else {
+            return;
+        };
+        let (origin, heading) = (batch.agent_origin[agent], batch.agent_heading[agent]);
+        self.scenario.push(ByteArray::from(id.scenario_id.as_str()));
+        self.track.push(ByteArray::from(id.track_id.as_str()));
+        self.probability.push(probability);
+        let base = (agent * k + mode) * t * 2;
+        for step in 0..t {
+            let p = [traj[base + step * 2], traj[base + step * 2 + 1]];
+            let [x, y] = id.agent_to_world(origin, heading, p);
+            self.xs.push(x);
+            self.ys.push(y);
+        }
     }
 }
 

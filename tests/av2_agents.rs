@@ -1,0 +1,347 @@
+//! Argoverse 2's scored agents (`--agents scored`) on the shared scenarios (`tests/data/av2`):
+//! which tracks become agents, their frames, the one map per scene, each agent's own proposals,
+//! and the multi-agent submission (worlds) read back.
+//!
+//! Reference values were read with pandas (`object_category >= 2` rows at `timestep == 49`).
+
+mod common;
+use common::scratch;
+
+use std::path::{Path, PathBuf};
+
+use parquet::file::reader::{FileReader, SerializedFileReader};
+use parquet::record::{Field, RowAccessor};
+use smartrefine::data::av2::submission::{SubmissionWriter, mode_probabilities, world_order};
+use smartrefine::data::av2::{
+    PRESENT, av2_batch, av2_scored_batch, load, load_all, load_all_scored, load_scored,
+};
+use smartrefine::data::backbone::Backbone;
+
+const AUSTIN: &str = "0a1e6f0a-1817-4a98-b02e-db8c9327d151";
+const PITTSBURGH: &str = "0a0a2bb7-c4f4-44cd-958a-9ee15cb34aca";
+
+/// A scored track at step 49, as pandas reads it.
+struct Scored {
+    track: &'static str,
+    category: i64,
+    object_type: &'static str,
+    position: [f64; 2],
+    heading: f64,
+}
+
+/// Per scenario, its scored tracks valid at step 49: the focal track first, then the others in
+/// the file's order.
+const SCORED: [(&str, &[Scored]); 2] = [
+    (
+        PITTSBURGH,
+        &[
+            Scored {
+                track: "89320",
+                category: 3,
+                object_type: "cyclist",
+                position: [1949.3979618477363, 635.8674057084376],
+                heading: -2.4115441596646754,
+            },
+            Scored {
+                track: "89205",
+                category: 2,
+                object_type: "vehicle",
+                position: [1991.176170380235, 676.3342680384226],
+                heading: -2.4359138132430944,
+            },
+            Scored {
+                track: "89247",
+                category: 2,
+                object_type: "pedestrian",
+                position: [1954.9972573823288, 640.6153293271606],
+                heading: -2.473710680065191,
+            },
+        ],
+    ),
+    (
+        AUSTIN,
+        &[
+            Scored {
+                track: "138951",
+                category: 3,
+                object_type: "vehicle",
+                position: [-421.9219115808992, 1445.48246131829],
+                heading: 1.489601601953002,
+            },
+            Scored {
+                track: "139344",
+                category: 2,
+                object_type: "vehicle",
+                position: [-428.1876802635862, 1354.4275310165137],
+                heading: 1.592964505606048,
+            },
+        ],
+    ),
+];
+
+fn data(parts: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(parts)
+}
+
+fn folders() -> Vec<PathBuf> {
+    SCORED
+        .iter()
+        .map(|(id, _)| data(&format!("av2/{id}")))
+        .collect()
+}
+
+#[test]
+fn the_scored_agents_are_the_focal_and_scored_tracks_valid_at_the_present() {
+    for (id, want) in SCORED {
+        let (_, scene) = load_scored(&data(&format!("av2/{id}"))).unwrap();
+        assert_eq!(scene.agents.len(), want.len(), "{id}");
+        assert_eq!(scene.left_out, 0, "every scored track has a row at step 49");
+        let focal = &want[0];
+        for (agent, w) in scene.agents.iter().zip(want) {
+            let id_of = &agent.identity;
+            assert_eq!(
+                (id_of.scenario_id.as_str(), id_of.track_id.as_str()),
+                (id, w.track)
+            );
+            assert_eq!(
+                id_of.world_offset, focal.position,
+                "the scene frame's origin"
+            );
+            assert_eq!(
+                (agent.category, agent.object_type.as_str()),
+                (w.category, w.object_type)
+            );
+            assert_eq!(agent.heading, w.heading as f32);
+            let scene_frame = [
+                (w.position[0] - focal.position[0]) as f32,
+                (w.position[1] - focal.position[1]) as f32,
+            ];
+            assert_eq!(agent.origin, scene_frame);
+            // Its own frame: the present is its origin, its past behind it.
+            let now = agent.history[PRESENT];
+            assert!(now[0].hypot(now[1]) < 1e-4, "{id} {}: {now:?}", w.track);
+            assert_eq!(agent.history.len(), 50);
+            assert!(agent.history_valid.iter().all(|&v| v));
+            let future = agent.future.as_ref().expect("the val split has futures");
+            assert_eq!(future.len(), 60);
+            assert!(agent.future_valid.iter().all(|&v| v));
+        }
+    }
+}
+
+#[test]
+fn the_focal_agent_is_the_focal_scene_and_the_map_covers_every_agent() {
+    for (id, want) in SCORED {
+        let dir = data(&format!("av2/{id}"));
+        let focal = load(&dir).unwrap().scene;
+        let (_, scored) = load_scored(&dir).unwrap();
+        let first = &scored.agents[0];
+        assert_eq!(first.identity, focal.identity);
+        assert_eq!(first.origin, [0.0, 0.0]);
+        assert_eq!(
+            (&first.history, &first.history_valid),
+            (&focal.history, &focal.history_valid)
+        );
+        assert_eq!(
+            (&first.future, &first.future_valid),
+            (&focal.future, &focal.future_valid)
+        );
+        assert_eq!(first.graph, focal.graph);
+        // Every focal lane point is in the scene's map (which may hold more: other agents' lanes).
+        let points: std::collections::HashSet<[u32; 2]> = scored
+            .lanes
+            .positions
+            .iter()
+            .map(|p| p.map(f32::to_bits))
+            .collect();
+        assert!(scored.lanes.len() >= focal.lanes.len());
+        assert!(
+            focal
+                .lanes
+                .positions
+                .iter()
+                .all(|p| points.contains(&p.map(f32::to_bits)))
+        );
+        // Every agent has lane points near it (a pedestrian sees the vehicle lanes).
+        for (agent, w) in scored.agents.iter().zip(want) {
+            let nearest = scored
+                .lanes
+                .positions
+                .iter()
+                .map(|p| (p[0] - agent.origin[0]).hypot(p[1] - agent.origin[1]))
+                .fold(f32::INFINITY, f32::min);
+            assert!(nearest < 10.0, "{id} {}: {nearest} m", w.track);
+        }
+    }
+}
+
+#[test]
+fn a_scored_batch_has_each_agents_own_proposals_over_one_map_per_scene() {
+    let dirs = folders();
+    let loaded = load_all_scored(&dirs, &mut |_| {});
+    assert!(loaded.skipped.is_empty());
+    let (batch, offsets) = av2_scored_batch(&loaded.scenes, Backbone::Lanes);
+    assert_eq!(
+        offsets,
+        vec![0, 3, 5],
+        "3 agents in Pittsburgh, 2 in Austin"
+    );
+    let a = 5;
+    assert_eq!(batch.agent_heading.len(), a);
+    assert_eq!(batch.traj.len(), a * 6 * 60 * 2);
+    assert_eq!(batch.embed.len(), a * 6 * 128);
+    assert_eq!(batch.prob.as_ref().unwrap().len(), a * 6);
+    assert_eq!(batch.history.as_ref().unwrap().len(), a * 50 * 2);
+    assert_eq!(batch.gt.as_ref().unwrap().len(), a * 60 * 2);
+    assert_eq!(
+        batch.metadata.get("agents").map(String::as_str),
+        Some("scored")
+    );
+    let lanes: Vec<usize> = loaded.scenes.iter().map(|s| s.lanes.len()).collect();
+    assert_eq!(batch.lane_offsets, vec![0, lanes[0], lanes[0] + lanes[1]]);
+    assert_eq!(
+        batch.lanes.len(),
+        lanes[0] + lanes[1],
+        "the map once per scene"
+    );
+    let ids = batch.ids.as_ref().unwrap();
+    let tracks: Vec<&str> = ids.iter().map(|i| i.track_id.as_str()).collect();
+    assert_eq!(tracks, ["89320", "89205", "89247", "138951", "139344"]);
+
+    // Each agent's proposals are the backbone's for it alone: the focal agents' equal the focal
+    // batch's rows, and the others differ from them.
+    let focal = av2_batch(&load_all(&dirs, &mut |_| {}).scenes, Backbone::Lanes);
+    let n = 6 * 60 * 2;
+    for (scene, &first) in offsets[..2].iter().enumerate() {
+        assert_eq!(batch.traj_of(first), focal.traj_of(scene));
+        assert_eq!(batch.embed_of(first), focal.embed_of(scene));
+        assert_eq!(
+            batch.gt.as_ref().unwrap()[first * 120..][..120],
+            focal.gt.as_ref().unwrap()[scene * 120..][..120]
+        );
+    }
+    assert_ne!(batch.traj[n..2 * n], batch.traj[..n]);
+    // The proposals start where each agent is (its frame's origin).
+    for agent in 0..a {
+        let t = batch.traj_of(agent);
+        assert!(t[0].hypot(t[1]) < 3.0, "agent {agent}: first step at {t:?}");
+    }
+}
+
+/// (scenario, track, probability, xs, ys) rows of a submission.
+type Row = (String, String, f64, Vec<f64>, Vec<f64>);
+
+fn read_rows(bytes: Vec<u8>) -> Vec<Row> {
+    let path = scratch("rows").join("submission.parquet");
+    std::fs::write(&path, bytes).unwrap();
+    read_submission(&path)
+}
+
+fn read_submission(path: &Path) -> Vec<Row> {
+    let reader = SerializedFileReader::new(std::fs::File::open(path).unwrap()).unwrap();
+    let list = |row: &parquet::record::Row, i: usize| -> Vec<f64> {
+        row.get_list(i)
+            .unwrap()
+            .elements()
+            .iter()
+            .map(|f| match f {
+                Field::Double(v) => *v,
+                other => panic!("list element {other:?}"),
+            })
+            .collect()
+    };
+    reader
+        .get_row_iter(None)
+        .unwrap()
+        .map(|row| {
+            let row = row.unwrap();
+            (
+                row.get_string(0).unwrap().clone(),
+                row.get_string(1).unwrap().clone(),
+                row.get_double(2).unwrap(),
+                list(&row, 3),
+                list(&row, 4),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_multi_agent_submission_holds_k_worlds_per_scenario() {
+    let loaded = load_all_scored(&folders(), &mut |_| {});
+    let (batch, offsets) = av2_scored_batch(&loaded.scenes, Backbone::Lanes);
+    let probabilities = mode_probabilities(&batch, None);
+    let mut writer = SubmissionWriter::new(Vec::new()).unwrap();
+    writer
+        .append_agents(&batch, &offsets, &batch.traj, &probabilities)
+        .unwrap();
+    assert_eq!((writer.scenarios, writer.rows), (2, 5 * 6));
+    let rows = read_rows(writer.finish().unwrap());
+    assert_eq!(rows.len(), 30);
+    let mut at = 0;
+    for (s, (id, want)) in SCORED.iter().enumerate() {
+        let focal = offsets[s];
+        let worlds = world_order(&probabilities[focal * 6..][..6]);
+        for (agent, w) in want.iter().enumerate() {
+            for (world, &mode) in worlds.iter().enumerate() {
+                let row = &rows[at];
+                at += 1;
+                assert_eq!((row.0.as_str(), row.1.as_str()), (*id, w.track));
+                assert_eq!(row.2, probabilities[focal * 6 + mode], "world {world}");
+                if world > 0 {
+                    assert!(
+                        row.2 <= rows[at - 2].2,
+                        "worlds by probability, highest first"
+                    );
+                }
+                // World coordinates of the agent's own mode: near it at the first step.
+                let d = (row.3[0] - w.position[0]).hypot(row.4[0] - w.position[1]);
+                assert!(d < 3.0, "{id} {}: {d} m", w.track);
+                let t = &batch.traj_of(focal + agent)[mode * 120..][..2];
+                let (sin, cos) = f64::from(w.heading as f32).sin_cos();
+                let origin = batch.agent_origin[focal + agent];
+                let want_x = want[0].position[0] + f64::from(origin[0]) + cos * f64::from(t[0])
+                    - sin * f64::from(t[1]);
+                assert!((row.3[0] - want_x).abs() < 1e-9);
+            }
+        }
+        let total: f64 = worlds.iter().map(|&m| probabilities[focal * 6 + m]).sum();
+        assert!((total - 1.0).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn a_broken_multi_agent_submission_is_named_and_writes_nothing() {
+    let loaded = load_all_scored(&folders(), &mut |_| {});
+    let (batch, offsets) = av2_scored_batch(&loaded.scenes, Backbone::Lanes);
+    let probabilities = mode_probabilities(&batch, None);
+    let attempt = |batch: &smartrefine::scene::SceneBatch, offsets: &[usize]| {
+        let mut writer = SubmissionWriter::new(Vec::new()).unwrap();
+        let err = writer
+            .append_agents(batch, offsets, &batch.traj, &probabilities)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(writer.rows, 0, "{err}");
+        err
+    };
+    assert!(attempt(&batch, &[0, 3, 4]).contains("agent_offsets: must run from 0 to the 5"));
+    assert!(attempt(&batch, &[0, 3, 3, 5]).contains("scene 1 has no agent"));
+    assert!(attempt(&batch, &[0, 4, 5]).contains("holds agents of two scenarios"));
+    let mut twice = batch.clone();
+    twice.ids.as_mut().unwrap()[2].track_id = "89205".into();
+    assert!(attempt(&twice, &offsets).contains("track 89205 is two agents of its scene"));
+    let mut lost = batch.clone();
+    lost.traj[7] = f32::NAN;
+    assert!(attempt(&lost, &offsets).contains("non-finite point"));
+    // A scenario in two chunks.
+    let mut writer = SubmissionWriter::new(Vec::new()).unwrap();
+    writer
+        .append_agents(&batch, &offsets, &batch.traj, &probabilities)
+        .unwrap();
+    let err = writer
+        .append_agents(&batch, &offsets, &batch.traj, &probabilities)
+        .unwrap_err();
+    assert!(err.to_string().contains("appears twice"), "{err}");
+}
