@@ -5,7 +5,7 @@
 //! Reference values were read with pandas (`object_category >= 2` rows at `timestep == 49`).
 
 mod common;
-use common::scratch;
+use common::{refine_on_cpu, scratch, smartrefine};
 
 use std::path::{Path, PathBuf};
 
@@ -13,9 +13,11 @@ use parquet::file::reader::{FileReader, SerializedFileReader};
 use parquet::record::{Field, RowAccessor};
 use smartrefine::data::av2::submission::{SubmissionWriter, mode_probabilities, world_order};
 use smartrefine::data::av2::{
-    PRESENT, av2_batch, av2_scored_batch, load, load_all, load_all_scored, load_scored,
+    Av2Error, PRESENT, Scenario, av2_batch, av2_scored_batch, load, load_all, load_all_scored,
+    load_scored, locate, read_map, read_scenario, scored_scene,
 };
 use smartrefine::data::backbone::Backbone;
+use smartrefine::scene::{RefineOutput, ShardIndex, read_batch};
 
 const AUSTIN: &str = "0a1e6f0a-1817-4a98-b02e-db8c9327d151";
 const PITTSBURGH: &str = "0a0a2bb7-c4f4-44cd-958a-9ee15cb34aca";
@@ -344,4 +346,157 @@ fn a_broken_multi_agent_submission_is_named_and_writes_nothing() {
         .append_agents(&batch, &offsets, &batch.traj, &probabilities)
         .unwrap_err();
     assert!(err.to_string().contains("appears twice"), "{err}");
+}
+
+#[test]
+fn a_scored_track_without_the_present_is_left_out_and_a_focal_one_is_an_error() {
+    let files = locate(&data(&format!("av2/{AUSTIN}"))).unwrap();
+    let scenario = read_scenario(&files.scenario).unwrap();
+    let map = read_map(&files.map).unwrap();
+    let build = |scenario| scored_scene(scenario, &map, "scenario", "map");
+    let track = |scenario: &Scenario, id: &str| scenario.tracks.iter().position(|t| t.id == id);
+
+    let mut gap = scenario.clone();
+    let i = track(&gap, "139344").unwrap();
+    gap.tracks[i].states.retain(|s| s.timestep != PRESENT);
+    let scene = build(&gap).unwrap();
+    assert_eq!((scene.agents.len(), scene.left_out), (1, 1));
+
+    let mut lost = scenario.clone();
+    let i = track(&lost, "139344").unwrap();
+    let at = lost.tracks[i]
+        .states
+        .iter()
+        .position(|s| s.timestep == PRESENT)
+        .unwrap();
+    lost.tracks[i].states[at].heading = f64::NAN;
+    assert_eq!(
+        build(&lost).unwrap().left_out,
+        1,
+        "a heading that is not finite"
+    );
+
+    // A track of category 2 with a row at step 49 is an agent, whatever its type.
+    let mut more = scenario.clone();
+    let fragment = more
+        .tracks
+        .iter()
+        .position(|t| t.category < 2 && t.at(PRESENT).is_some())
+        .unwrap();
+    more.tracks[fragment].category = 2;
+    let id = more.tracks[fragment].id.clone();
+    let scene = build(&more).unwrap();
+    let tracks: Vec<&str> = scene
+        .agents
+        .iter()
+        .map(|a| a.identity.track_id.as_str())
+        .collect();
+    assert_eq!(tracks.len(), 3);
+    assert_eq!(tracks[0], "138951", "the focal track first");
+    assert!(tracks.contains(&id.as_str()));
+
+    let mut focal_gap = scenario.clone();
+    let i = track(&focal_gap, "138951").unwrap();
+    focal_gap.tracks[i].states.retain(|s| s.timestep != PRESENT);
+    assert!(matches!(
+        build(&focal_gap),
+        Err(Av2Error::GapAtPresent { track, .. }) if track == "138951"
+    ));
+}
+
+#[test]
+fn command_line_reads_scored_agents_refines_them_and_submits_worlds() {
+    let dir = scratch("cli-scored");
+    let path = |name: &str| dir.join(name).to_str().unwrap().to_string();
+    let (scenes, pred, sub) = (path("scored.st"), path("pred.st"), path("sub.parquet"));
+    let root = data("av2");
+    let root = root.to_str().unwrap();
+    let (ok, out, err) = smartrefine(&[
+        "av2", "--root", root, "--agents", "scored", "--out", &scenes,
+    ]);
+    assert!(ok, "{err}");
+    assert!(
+        out.contains(
+            "2 scenes of 5 scored agents (5 with ground truth, 0 history only; 0 scored tracks \
+             without step 49 left out)"
+        ),
+        "{out}"
+    );
+    let batch = read_batch(Path::new(&scenes)).unwrap();
+    let loaded = load_all_scored(&folders(), &mut |_| {});
+    let (mut direct, offsets) = av2_scored_batch(&loaded.scenes, Backbone::Lanes);
+    direct.agent_offsets = Some(offsets);
+    assert_eq!(batch, direct, "the file holds the library's batch");
+    assert_eq!((batch.scenes(), batch.agents()), (2, 5));
+
+    // `--agents focal` is the default and today's batch.
+    let (focal, default) = (path("focal.st"), path("default.st"));
+    let (ok, _, err) = smartrefine(&["av2", "--root", root, "--agents", "focal", "--out", &focal]);
+    assert!(ok, "{err}");
+    let (ok, out, err) = smartrefine(&["av2", "--root", root, "--out", &default]);
+    assert!(
+        ok && out.contains("2 scenes (2 with ground truth, 0 history only)"),
+        "{err}"
+    );
+    let focal = read_batch(Path::new(&focal)).unwrap();
+    assert_eq!(focal, read_batch(Path::new(&default)).unwrap());
+    assert_eq!(focal.agent_offsets, None);
+    assert_eq!(
+        focal,
+        av2_batch(&load_all(&folders(), &mut |_| {}).scenes, Backbone::Lanes)
+    );
+
+    // Refined agent by agent, submitted as worlds ordered by the focal agent's refined modes.
+    let weights = "weights/av2-untrained.safetensors";
+    let (ok, _, err) = refine_on_cpu(weights, &scenes, &pred, &["--fixed"]);
+    assert!(ok, "{err}");
+    let refined = RefineOutput::read(Path::new(&pred)).unwrap();
+    assert_eq!(refined.traj.len(), 5 * 6 * 60 * 2);
+    let (ok, out, err) = smartrefine(&[
+        "av2-submit",
+        "--scenes",
+        &scenes,
+        "--pred",
+        &pred,
+        "--out",
+        &sub,
+    ]);
+    assert!(ok, "{err}");
+    assert!(out.contains("2 scenarios, 30 rows"), "{out}");
+    let rows = read_submission(Path::new(&sub));
+    let probabilities = mode_probabilities(&batch, Some(&refined.pi));
+    let mut at = 0;
+    for (s, (id, want)) in SCORED.iter().enumerate() {
+        let focal = [0, 3][s];
+        let worlds = world_order(&probabilities[focal * 6..][..6]);
+        for w in want.iter() {
+            for &mode in &worlds {
+                let row = &rows[at];
+                at += 1;
+                assert_eq!((row.0.as_str(), row.1.as_str()), (*id, w.track));
+                assert_eq!(row.2, probabilities[focal * 6 + mode]);
+            }
+        }
+    }
+    assert_eq!(at, rows.len());
+
+    // Shards hold whole scenes with their agents.
+    let shards = path("shards");
+    let (ok, out, err) = smartrefine(&[
+        "av2",
+        "--root",
+        root,
+        "--agents",
+        "scored",
+        "--shard-size",
+        "1",
+        "--out",
+        &shards,
+    ]);
+    assert!(ok, "{err}");
+    assert!(out.contains("2 scenes in 2 shards"), "{out}");
+    let index = ShardIndex::read(Path::new(&shards)).unwrap();
+    let first = read_batch(&Path::new(&shards).join(&index.shards[0].file)).unwrap();
+    assert_eq!(first.agent_offsets, Some(vec![0, 3]));
+    assert_eq!(first.traj, batch.traj[..3 * 6 * 60 * 2]);
 }

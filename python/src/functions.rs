@@ -7,7 +7,9 @@ use std::path::PathBuf;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use smartrefine::data::av2::submission::{mode_probabilities, submission};
-use smartrefine::data::av2::{av2_batch, load_all, scenario_dirs};
+use smartrefine::data::av2::{
+    Agents, av2_batch, av2_scored_batch, load_all, load_all_scored, scenario_dirs,
+};
 use smartrefine::data::backbone::Backbone;
 use smartrefine::data::synth::SynthConfig;
 use smartrefine::data::synthetic_set_with;
@@ -78,47 +80,71 @@ pub fn synth<'py>(
 }
 
 /// Argoverse 2 scenario folders as a scenes dict, as `smartrefine av2` builds them: `dirs` is
-/// a folder or a list of folders, each a scenario folder or a split holding them. A folder
-/// that cannot be read is skipped with a warning (an error with `strict=True`); reading fails
-/// when none can be read.
+/// a folder or a list of folders, each a scenario folder or a split holding them; `agents` is
+/// "focal" (one agent per scene) or "scored" (every scored agent valid at the present, with
+/// `agent_offsets`). A folder that cannot be read is skipped with a warning (an error with
+/// `strict=True`); reading fails when none can be read.
 #[pyfunction]
-#[pyo3(signature = (dirs, *, backbone = Backbone::default().name(), strict = false))]
+#[pyo3(signature = (dirs, *, backbone = Backbone::default().name(), strict = false, agents = Agents::default().name()))]
 pub fn read_av2<'py>(
     py: Python<'py>,
     dirs: &Bound<'py, PyAny>,
     backbone: &str,
     strict: bool,
+    agents: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     let backbone: Backbone = backbone.parse().map_err(value_error)?;
+    let agents: Agents = agents.parse().map_err(value_error)?;
     let given: Vec<PathBuf> = match dirs.extract::<PathBuf>() {
         Ok(one) => vec![one],
         Err(_) => dirs.extract().map_err(|_| {
             pyo3::exceptions::PyTypeError::new_err("dirs must be a folder or a list of folders")
         })?,
     };
-    let (loaded, count) = py.detach(|| {
+    let (batch, skipped, count) = py.detach(|| {
         guarded(|| {
             let mut folders = Vec::new();
             for dir in &given {
                 folders.extend(scenario_dirs(dir)?);
             }
-            Ok((load_all(&folders, &mut |_| {}), folders.len()))
+            let count = folders.len();
+            // Nothing to build when the call fails anyway.
+            let wanted = |skipped: usize| !(strict && skipped > 0);
+            Ok(match agents {
+                Agents::Focal => {
+                    let loaded = load_all(&folders, &mut |_| {});
+                    let batch = (!loaded.scenes.is_empty() && wanted(loaded.skipped.len()))
+                        .then(|| av2_batch(&loaded.scenes, backbone));
+                    (batch, loaded.skipped, count)
+                }
+                Agents::Scored => {
+                    let loaded = load_all_scored(&folders, &mut |_| {});
+                    let batch =
+                        (!loaded.scenes.is_empty() && wanted(loaded.skipped.len())).then(|| {
+                            let (mut batch, offsets) = av2_scored_batch(&loaded.scenes, backbone);
+                            batch.agent_offsets = Some(offsets);
+                            batch
+                        });
+                    (batch, loaded.skipped, count)
+                }
+            })
         })
     })?;
     let warnings = py.import("warnings")?;
-    for (_, reason) in &loaded.skipped {
+    for (_, reason) in &skipped {
         warnings.call_method1("warn", (format!("skipped: {reason}"),))?;
     }
-    if loaded.scenes.is_empty() || (strict && !loaded.skipped.is_empty()) {
-        let reasons: Vec<String> = loaded.skipped.iter().map(|(_, r)| r.to_string()).collect();
-        return Err(value_error(format!(
-            "{} of {count} scenario folders could not be read: {}",
-            loaded.skipped.len(),
-            reasons.join("; ")
-        )));
+    match batch {
+        Some(batch) => batch_to_py(py, batch),
+        _ => {
+            let reasons: Vec<String> = skipped.iter().map(|(_, r)| r.to_string()).collect();
+            Err(value_error(format!(
+                "{} of {count} scenario folders could not be read: {}",
+                skipped.len(),
+                reasons.join("; ")
+            )))
+        }
     }
-    let batch = py.detach(|| av2_batch(&loaded.scenes, backbone));
-    batch_to_py(py, batch)
 }
 
 /// The batch and, when given, the outputs, checked against each other.
@@ -177,7 +203,8 @@ pub fn evaluate<'py>(
 
 /// Writes an Argoverse 2 challenge submission (parquet) of `outputs` (or of the scenes' own
 /// proposals and probabilities) for scenes that carry `scene_ids`, as `smartrefine av2-submit`
-/// does; returns the scenario and row counts.
+/// does (for scenes with `agent_offsets`, the multi-agent protocol: K worlds per scenario);
+/// returns the scenario and row counts.
 #[pyfunction]
 #[pyo3(signature = (scenes, outputs, path))]
 pub fn write_submission<'py>(

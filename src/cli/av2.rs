@@ -1,17 +1,21 @@
 //! `smartrefine av2`: Argoverse 2 scenario folders into a scene batch with the built-in
 //! backbone's proposals, the history, the ground truth where the future exists and every
-//! scene's identity (written atomically). A folder that cannot be read is reported and skipped;
-//! the run fails only when no folder could be read (or, with `--strict`, when any was skipped).
+//! scene's identity (written atomically): one agent per scene (the focal track, `--agents
+//! focal`) or every scored agent of each scenario over its one map (`--agents scored`). A
+//! folder that cannot be read is reported and skipped; the run fails only when no folder could
+//! be read (or, with `--strict`, when any was skipped).
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::Args;
-use smartrefine::data::av2::{av2_batch, load_all, scenario_dirs};
+use smartrefine::data::av2::{
+    Agents, Av2Error, av2_batch, av2_scored_batch, load_all, load_all_scored, scenario_dirs,
+};
 use smartrefine::data::backbone::Backbone;
 use smartrefine::demo::bar;
-use smartrefine::scene::{ShardEntry, ShardIndex, shard_name, write_batch};
+use smartrefine::scene::{SceneBatch, ShardEntry, ShardIndex, shard_name, write_batch};
 use smartrefine::{Error, Result};
 
 #[derive(Args)]
@@ -38,6 +42,57 @@ pub struct Av2Args {
     /// (ignores the map).
     #[arg(long, default_value_t = Backbone::Lanes)]
     backbone: Backbone,
+    /// Which agents of each scenario: focal (its focal track, one agent per scene) or scored
+    /// (the focal track first, then every scored track valid at step 49, each with its own
+    /// proposals, over the scene's one map).
+    #[arg(long, default_value_t = Agents::Focal)]
+    agents: Agents,
+}
+
+/// What reading a group of folders gave: the batch and what to say about it.
+struct Read {
+    batch: SceneBatch,
+    skipped: Vec<(PathBuf, Av2Error)>,
+    /// Agents with a future (scenes for `--agents focal`).
+    with_future: usize,
+    /// Lane points and lane segments of all scenes.
+    points: usize,
+    segments: usize,
+    /// Scored tracks left out (no row at step 49).
+    left_out: usize,
+}
+
+/// Reads `dirs` (in parallel) into one batch of `args.agents`.
+fn read(args: &Av2Args, dirs: &[PathBuf], progress: &mut dyn FnMut(usize)) -> Read {
+    match args.agents {
+        Agents::Focal => {
+            let loaded = load_all(dirs, progress);
+            let scenes = &loaded.scenes;
+            Read {
+                batch: av2_batch(scenes, args.backbone),
+                with_future: scenes.iter().filter(|s| s.future.is_some()).count(),
+                points: scenes.iter().map(|s| s.lanes.len()).sum(),
+                segments: scenes.iter().map(|s| s.lane_segments).sum(),
+                left_out: 0,
+                skipped: loaded.skipped,
+            }
+        }
+        Agents::Scored => {
+            let loaded = load_all_scored(dirs, progress);
+            let scenes = &loaded.scenes;
+            let (mut batch, offsets) = av2_scored_batch(scenes, args.backbone);
+            batch.agent_offsets = Some(offsets);
+            let agents = || scenes.iter().flat_map(|s| &s.agents);
+            Read {
+                batch,
+                with_future: agents().filter(|a| a.future.is_some()).count(),
+                points: scenes.iter().map(|s| s.lanes.len()).sum(),
+                segments: scenes.iter().map(|s| s.lane_segments).sum(),
+                left_out: scenes.iter().map(|s| s.left_out).sum(),
+                skipped: loaded.skipped,
+            }
+        }
+    }
 }
 
 pub fn run(args: Av2Args) -> Result<()> {
@@ -54,51 +109,56 @@ pub fn run(args: Av2Args) -> Result<()> {
         dirs.len() as u64,
         "reading scenarios",
     );
-    let loaded = load_all(&dirs, &mut |n| progress.set_position(n as u64));
+    let read = read(&args, &dirs, &mut |n| progress.set_position(n as u64));
     progress.finish_and_clear();
-    for (_, reason) in &loaded.skipped {
+    for (_, reason) in &read.skipped {
         eprintln!("skipped: {reason}");
     }
-    if loaded.scenes.is_empty() {
+    let batch = &read.batch;
+    if batch.scenes() == 0 {
         return Err(Error::Input(format!(
             "none of the {} scenario folders could be read (reasons above); nothing written",
             dirs.len()
         )));
     }
-    if args.strict && !loaded.skipped.is_empty() {
+    if args.strict && !read.skipped.is_empty() {
         return Err(Error::Input(format!(
             "{} of {} scenario folders skipped (reasons above) and --strict is set; nothing \
              written",
-            loaded.skipped.len(),
+            read.skipped.len(),
             dirs.len()
         )));
     }
-    let batch = av2_batch(&loaded.scenes, args.backbone);
     let seconds = started.elapsed().as_secs_f64();
-    write_batch(&batch, &args.out)?;
+    write_batch(batch, &args.out)?;
     let s = batch.scenes();
-    let with_future = loaded
-        .scenes
-        .iter()
-        .filter(|sc| sc.future.is_some())
-        .count();
-    let points: Vec<usize> = loaded.scenes.iter().map(|sc| sc.lanes.len()).collect();
-    let segments: usize = loaded.scenes.iter().map(|sc| sc.lane_segments).sum();
+    let (a, with_future) = (batch.agents(), read.with_future);
+    let counted = match args.agents {
+        Agents::Focal => format!(
+            "{s} scenes ({with_future} with ground truth, {} history only)",
+            s - with_future
+        ),
+        Agents::Scored => format!(
+            "{s} scenes of {a} scored agents ({with_future} with ground truth, {} history only; \
+             {} scored tracks without step {} left out)",
+            a - with_future,
+            read.left_out,
+            smartrefine::data::av2::PRESENT
+        ),
+    };
     println!(
-        "{s} scenes ({with_future} with ground truth, {} history only): {:.0} lane points \
-         ({:.0} lane segments) per scene within 150 m, read and proposed in {:.2} s \
-         ({:.0} scenes/s) -> {}",
-        s - with_future,
-        points.iter().sum::<usize>() as f64 / s as f64,
-        segments as f64 / s as f64,
+        "{counted}: {:.0} lane points ({:.0} lane segments) per scene within 150 m, read and \
+         proposed in {:.2} s ({:.0} scenes/s) -> {}",
+        read.points as f64 / s as f64,
+        read.segments as f64 / s as f64,
         seconds,
         s as f64 / seconds.max(1e-9),
         args.out.display()
     );
-    if !loaded.skipped.is_empty() {
+    if !read.skipped.is_empty() {
         println!(
             "{} of {} scenario folders skipped (reasons on standard error)",
-            loaded.skipped.len(),
+            read.skipped.len(),
             dirs.len()
         );
     }
@@ -166,21 +226,23 @@ fn write_shards(
     let mut index = ShardIndex::default();
     for (g, group) in dirs.chunks(size).enumerate() {
         let base = g * size;
-        let loaded = load_all(group, &mut |n| progress.set_position((base + n) as u64));
-        for (_, reason) in &loaded.skipped {
+        let read = read(args, group, &mut |n| {
+            progress.set_position((base + n) as u64)
+        });
+        for (_, reason) in &read.skipped {
             progress.suspend(|| eprintln!("skipped: {reason}"));
             index.skipped.push(reason.to_string());
         }
-        if args.strict && !loaded.skipped.is_empty() {
+        if args.strict && !read.skipped.is_empty() {
             return Err(Error::Input(
                 "a scenario folder was skipped (reason above) and --strict is set; nothing written"
                     .into(),
             ));
         }
-        if loaded.scenes.is_empty() {
+        let batch = read.batch;
+        if batch.scenes() == 0 {
             continue;
         }
-        let batch = av2_batch(&loaded.scenes, args.backbone);
         let file = shard_name(index.shards.len());
         write_batch(&batch, &staging.join(&file))?;
         index.scenes += batch.scenes();

@@ -1,7 +1,9 @@
 //! `smartrefine av2-submit`: refined trajectories (or a batch's own proposals) as an Argoverse 2
 //! motion-forecasting challenge submission (parquet, world coordinates, probabilities
-//! `softmax(pi)`). Reads a chunk of scenes at a time and writes one row group per chunk; the file
-//! appears only when every chunk succeeded.
+//! `softmax(pi)`); for a multi-agent batch (`av2 --agents scored`), the multi-agent protocol:
+//! K worlds per scenario, ordered by the focal agent's probabilities (`submission.rs`). Reads a
+//! chunk of scenes at a time and writes one row group per chunk; the file appears only when
+//! every chunk succeeded.
 
 use std::path::PathBuf;
 
@@ -44,7 +46,8 @@ pub fn run(args: Av2SubmitArgs) -> Result<()> {
             (modes, steps) = (batch.modes, batch.steps);
             let (traj, logits) = match pred {
                 Some((pred, path)) => {
-                    let refined = prediction_chunk(pred, path, range.clone(), &batch)?;
+                    let rows = file.agent_range(range.clone());
+                    let refined = prediction_chunk(pred, path, rows, &batch)?;
                     (refined.traj, Some(refined.pi))
                 }
                 None => (batch.traj.clone(), None),

@@ -172,12 +172,13 @@ fn open_inputs(
                         p.to_path_buf()
                     };
                     let out = OutputFile::open(&path)?;
-                    if out.scenes() != file.scenes() {
+                    // One output row per agent (per scene for a file of one agent per scene).
+                    if out.scenes() != file.agents() {
                         return Err(Error::Input(format!(
-                            "{}: holds S = {}, but the scene batch has S = {}",
+                            "{}: holds {} rows, but the scene batch has {} agents",
                             path.display(),
                             out.scenes(),
-                            file.scenes()
+                            file.agents()
                         )));
                     }
                     Some((out, path))
@@ -188,8 +189,8 @@ fn open_inputs(
         .collect()
 }
 
-/// The rows of `batch`'s scenes (`range`) of an output opened by `open_prediction`: its K and
-/// T must be the batch's.
+/// The rows `range` (the agents of `batch`'s scenes: `SceneFile::agent_range`) of an output
+/// opened by `open_prediction`: its K and T must be the batch's.
 fn prediction_chunk(
     pred: &OutputFile,
     path: &Path,

@@ -138,9 +138,10 @@ fn refine_file(
     done: &dyn Fn(u64),
 ) -> Result<()> {
     let s = file.scenes();
+    // One output row per agent.
     let mut writer = OutputWriter::create(
         out,
-        s,
+        file.agents(),
         file.modes(),
         file.steps(),
         config.segments,

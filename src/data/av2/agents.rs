@@ -46,6 +46,7 @@ pub enum Agents {
 }
 
 impl Agents {
+    /// The name `--agents` and `read_av2(agents=...)` take.
     pub fn name(self) -> &'static str {
         match self {
             Self::Focal => "focal",
@@ -76,6 +77,7 @@ impl fmt::Display for Agents {
 pub struct AgentTrack {
     /// The scenario, this agent's track and the scene's world offset.
     pub identity: SceneIdentity,
+    /// vehicle, pedestrian, cyclist, ...
     pub object_type: String,
     /// 3 for the focal track, 2 for a scored one.
     pub category: i64,
@@ -85,9 +87,11 @@ pub struct AgentTrack {
     pub heading: f32,
     /// `[HISTORY_STEPS]` agent frame, steps 0..=49; the last is the origin.
     pub history: Vec<[f64; 2]>,
+    /// Which history steps are observed (the others are filled, as in the focal scene).
     pub history_valid: Vec<bool>,
     /// `[FUTURE_STEPS]` agent frame (0 where not valid); None without any future row.
     pub future: Option<Vec<[f64; 2]>>,
+    /// Which future steps are observed.
     pub future_valid: Vec<bool>,
     /// The map's lane graph near the agent, agent frame.
     pub graph: LaneGraph,

@@ -3,6 +3,10 @@
 /// A scenario that cannot be turned into a scene.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
+#[allow(
+    missing_docs,
+    reason = "each variant's message (`#[error]`) says what it is and names its fields"
+)]
 pub enum Av2Error {
     #[error("{dir}: not a folder")]
     NotAFolder { dir: String },

@@ -35,8 +35,11 @@ pub const LANE_RADIUS: f64 = 150.0;
 /// The two files of one scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScenarioFiles {
+    /// The scenario folder.
     pub dir: PathBuf,
+    /// Its `scenario_<id>.parquet`.
     pub scenario: PathBuf,
+    /// Its `log_map_archive_<id>.json`.
     pub map: PathBuf,
 }
 
@@ -140,9 +143,13 @@ pub fn scenario_dirs(root: &Path) -> Result<Vec<PathBuf>, Av2Error> {
 /// A scenario with its map and its focal scene.
 #[derive(Debug, Clone)]
 pub struct Av2Scenario {
+    /// Where it was read from.
     pub files: ScenarioFiles,
+    /// Its tracks.
     pub scenario: Scenario,
+    /// Its map.
     pub map: Av2Map,
+    /// Its focal agent's scene.
     pub scene: FocalScene,
 }
 

@@ -136,14 +136,18 @@ impl<W: std::io::Write + Send> SubmissionWriter<W> {
         })
     }
 
-    /// Appends the scenes of `batch` (see `submission`); a scenario seen in an earlier chunk
-    /// is an error, as within one.
+    /// Appends the scenes of `batch` (see `submission`): one row per mode of each scene's one
+    /// agent, or for a multi-agent batch (`agent_offsets`) its worlds (`append_agents`); a
+    /// scenario seen in an earlier chunk is an error, as within one.
     pub fn append(
         &mut self,
         batch: &SceneBatch,
         traj: &[f32],
         probabilities: &[f64],
     ) -> Result<()> {
+        if let Some(offsets) = &batch.agent_offsets {
+            return self.append_agents(batch, offsets, traj, probabilities);
+        }
         let ids = self.check(batch, traj, probabilities)?;
         let mut rows = Rows::default();
         let k = batch.modes;
