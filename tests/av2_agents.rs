@@ -11,7 +11,9 @@ use std::path::{Path, PathBuf};
 
 use parquet::file::reader::{FileReader, SerializedFileReader};
 use parquet::record::{Field, RowAccessor};
-use smartrefine::data::av2::submission::{SubmissionWriter, mode_probabilities, world_order};
+use smartrefine::data::av2::submission::{
+    SubmissionWriter, mode_probabilities, world_order, world_probabilities,
+};
 use smartrefine::data::av2::{
     Av2Error, PRESENT, Scenario, av2_batch, av2_scored_batch, load, load_all, load_all_scored,
     load_scored, locate, read_map, read_scenario, scored_scene,
@@ -285,16 +287,19 @@ fn a_multi_agent_submission_holds_k_worlds_per_scenario() {
     let mut at = 0;
     for (s, (id, want)) in SCORED.iter().enumerate() {
         let focal = offsets[s];
-        let worlds = world_order(&probabilities[focal * 6..][..6]);
+        let first = &probabilities[focal * 6..][..6];
+        let worlds = world_order(first);
+        let world_p = world_probabilities(first, &worlds);
         for (agent, w) in want.iter().enumerate() {
             for (world, &mode) in worlds.iter().enumerate() {
                 let row = &rows[at];
                 at += 1;
                 assert_eq!((row.0.as_str(), row.1.as_str()), (*id, w.track));
-                assert_eq!(row.2, probabilities[focal * 6 + mode], "world {world}");
+                assert_eq!(row.2, world_p[world]);
+                assert!((row.2 - first[mode]).abs() <= 4.0 * f64::EPSILON * first[mode]);
                 if world > 0 {
                     assert!(
-                        row.2 <= rows[at - 2].2,
+                        row.2 < rows[at - 2].2,
                         "worlds by probability, highest first"
                     );
                 }
@@ -309,8 +314,13 @@ fn a_multi_agent_submission_holds_k_worlds_per_scenario() {
                 assert!((row.3[0] - want_x).abs() < 1e-9);
             }
         }
-        let total: f64 = worlds.iter().map(|&m| probabilities[focal * 6 + m]).sum();
+        let total: f64 = world_p.iter().sum();
         assert!((total - 1.0).abs() < 1e-12);
+        if s == 0 {
+            // The cyclist's backbone gives two modes one probability: written apart.
+            assert_eq!(first[worlds[4]], first[worlds[5]]);
+            assert_eq!(world_p[5], world_p[4].next_down());
+        }
     }
 }
 
@@ -468,13 +478,14 @@ fn command_line_reads_scored_agents_refines_them_and_submits_worlds() {
     let mut at = 0;
     for (s, (id, want)) in SCORED.iter().enumerate() {
         let focal = [0, 3][s];
-        let worlds = world_order(&probabilities[focal * 6..][..6]);
+        let first = &probabilities[focal * 6..][..6];
+        let world_p = world_probabilities(first, &world_order(first));
         for w in want.iter() {
-            for &mode in &worlds {
+            for &p in &world_p {
                 let row = &rows[at];
                 at += 1;
                 assert_eq!((row.0.as_str(), row.1.as_str()), (*id, w.track));
-                assert_eq!(row.2, probabilities[focal * 6 + mode]);
+                assert_eq!(row.2, p);
             }
         }
     }

@@ -68,9 +68,13 @@ def test_the_multi_agent_submission_reads_back_with_the_av2_api(cli, tmp_path):
         focal = offsets[s]
         p = prob[focal] / prob[focal].sum()
         worlds = sorted(range(6), key=lambda m: -p[m])
-        assert len(set(p.tolist())) == 6, "distinct probabilities: worlds come back as written"
+        # Equal probabilities written one step apart (the Pittsburgh cyclist has a tie).
+        want_p = [p[worlds[0]]]
+        for m in worlds[1:]:
+            want_p.append(p[m] if p[m] < want_p[-1] else np.nextafter(want_p[-1], 0.0))
         probabilities, trajectories = read[scenario]
-        np.testing.assert_allclose(probabilities, p[worlds], rtol=1e-15, atol=0)
+        np.testing.assert_allclose(probabilities, want_p, rtol=1e-15, atol=0)
+        assert all(np.diff(probabilities) < 0), "distinct: every track's worlds come back as written"
         assert sorted(trajectories) == sorted(tracks)
         for agent, track in zip(range(offsets[s], offsets[s + 1]), tracks):
             want = world_points(scenes, agent, scenes["traj"][agent])[worlds]

@@ -9,11 +9,15 @@
 //! per scenario, world w holding every agent's mode `order[w]`, where `order` sorts the modes of
 //! the scene's first agent (the focal track for `av2 --agents scored`) by its probability,
 //! highest first (equal ones by mode index); world w's probability is that agent's probability
-//! of mode `order[w]`, written on every row of world w. Rows go scenario by scenario, agent by
-//! agent, world by world. `from_parquet` sorts all rows by probability (not stably) before it
-//! groups them by track, so two worlds of one scenario with exactly equal probabilities may
-//! come back paired differently across its tracks; worlds of distinct probabilities come back
-//! as written.
+//! of mode `order[w]` (`world_probabilities`), written on every row of world w. Rows go
+//! scenario by scenario, agent by agent, world by world.
+//!
+//! Ties. `from_parquet` sorts all rows by probability (not stably) before it groups them by
+//! track, so worlds of exactly equal probability could come back paired differently across a
+//! scenario's tracks (the lanes backbone does give equal probabilities). So a world whose
+//! probability equals the one before it is written one f64 step (`next_down`) below that one:
+//! the probabilities strictly decrease while positive, every track's worlds come back in the
+//! order written, and the sum moves by a few units in the last place.
 
 use std::sync::Arc;
 
@@ -218,10 +222,12 @@ impl<W: std::io::Write + Send> SubmissionWriter<W> {
         for w in agent_offsets.windows(2) {
             let scenario = &ids[w[0]].scenario_id;
             self.new_scenario(scenario, "one set of worlds per scenario")?;
-            let worlds = world_order(&probabilities[w[0] * k..(w[0] + 1) * k]);
+            let first = &probabilities[w[0] * k..(w[0] + 1) * k];
+            let worlds = world_order(first);
+            let world_p = world_probabilities(first, &worlds);
             for agent in w[0]..w[1] {
-                for &mode in &worlds {
-                    rows.push(batch, traj, agent, mode, probabilities[w[0] * k + mode]);
+                for (&mode, &p) in worlds.iter().zip(&world_p) {
+                    rows.push(batch, traj, agent, mode, p);
                 }
             }
         }
@@ -356,6 +362,25 @@ pub fn world_order(probabilities: &[f64]) -> Vec<usize> {
     order
 }
 
+/// The probability of each world of `order` (`world_order(probabilities)`): the agent's
+/// probability of the world's mode, lowered to one f64 step below the world before it where it
+/// is not below it (and that one is positive), so that the av2 API's sort keeps the worlds'
+/// order.
+pub fn world_probabilities(probabilities: &[f64], order: &[usize]) -> Vec<f64> {
+    let mut out: Vec<f64> = Vec::with_capacity(order.len());
+    for &mode in order {
+        let mut p = probabilities[mode];
+        if let Some(&before) = out.last()
+            && p >= before
+            && before > 0.0
+        {
+            p = before.next_down();
+        }
+        out.push(p);
+    }
+    out
+}
+
 /// The columns of the rows to write.
 #[derive(Default)]
 struct Rows {
@@ -396,4 +421,29 @@ impl Rows {
 
 fn encoding(e: parquet::errors::ParquetError) -> Error {
     Error::Input(format!("cannot encode the submission: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn worlds_go_by_probability_and_ties_become_strictly_lower() {
+        let p = [0.1, 0.3, 0.1, 0.2, 0.3, 0.0];
+        let order = world_order(&p);
+        assert_eq!(order, [1, 4, 3, 0, 2, 5], "equal ones in mode order");
+        let worlds = world_probabilities(&p, &order);
+        assert_eq!(worlds[0], 0.3);
+        assert_eq!(worlds[1], 0.3f64.next_down());
+        assert_eq!((worlds[2], worlds[3]), (0.2, 0.1));
+        assert_eq!(worlds[4], 0.1f64.next_down());
+        assert_eq!(worlds[5], 0.0);
+        assert!(worlds.windows(2).all(|w| w[1] < w[0]));
+        assert!((worlds.iter().sum::<f64>() - 1.0).abs() < 1e-15);
+        // Zeros stay zeros (no negative probability).
+        assert_eq!(
+            world_probabilities(&[1.0, 0.0, 0.0], &[0, 1, 2]),
+            [1.0, 0.0, 0.0]
+        );
+    }
 }
