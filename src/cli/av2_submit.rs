@@ -1,7 +1,9 @@
 //! `smartrefine av2-submit`: refined trajectories (or a batch's own proposals) as an Argoverse 2
 //! motion-forecasting challenge submission (parquet, world coordinates, probabilities
-//! `softmax(pi)`). Reads a chunk of scenes at a time and writes one row group per chunk; the file
-//! appears only when every chunk succeeded.
+//! `softmax(pi)`); for a multi-agent batch (`av2 --agents scored`), the multi-agent protocol:
+//! K worlds per scenario, ordered by the focal agent's probabilities (`submission.rs`). Reads a
+//! chunk of scenes at a time and writes one row group per chunk; the file appears only when
+//! every chunk succeeded.
 
 use std::path::PathBuf;
 
