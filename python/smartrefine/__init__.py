@@ -17,6 +17,7 @@ failure raises RuntimeError. The GIL is released while the engine computes.
 from ._native import (
     DEFAULT_REDUCE,
     DEFAULT_SPLIT,
+    DEFAULT_STOP,
     DEFAULT_THRESHOLD,
     GPU,
     Engine,
@@ -35,6 +36,7 @@ from ._native import (
 __all__ = [
     "DEFAULT_REDUCE",
     "DEFAULT_SPLIT",
+    "DEFAULT_STOP",
     "DEFAULT_THRESHOLD",
     "GPU",
     "Engine",

@@ -12,6 +12,7 @@ Outputs = Mapping[str, Any]  # traj, scale, pi, scores, iterations, edges
 DEFAULT_THRESHOLD: float
 DEFAULT_REDUCE: str
 DEFAULT_SPLIT: str
+DEFAULT_STOP: str
 GPU: bool
 __version__: str
 
@@ -32,6 +33,7 @@ class Engine:
         score_reduce: str = ...,
         budget: Optional[float] = None,
         budget_split: str = ...,
+        stop_rule: str = ...,
     ) -> dict[str, np.ndarray]: ...
 
 def load_scenes(path: _Path) -> dict[str, Any]: ...

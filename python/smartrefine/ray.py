@@ -84,6 +84,7 @@ def refine_submission(
     score_reduce: Optional[str] = None,
     budget: Optional[float] = None,
     budget_split: Optional[str] = None,
+    stop_rule: Optional[str] = None,
 ) -> dict:
     """Refines every scenario under `root` with `weights` on a Ray cluster and writes one
     submission parquet to `out` (atomically). `address`: the cluster (None: the one already
@@ -102,7 +103,8 @@ def refine_submission(
         else:
             ray.init(address=address, log_to_driver=False)
     policy = {"threshold": threshold, "max_iterations": max_iterations, "fixed": fixed,
-              "score_reduce": score_reduce, "budget": budget, "budget_split": budget_split}
+              "score_reduce": score_reduce, "budget": budget, "budget_split": budget_split,
+              "stop_rule": stop_rule}
     policy = {k: v for k, v in policy.items() if v is not None}
     ctx = ray.data.DataContext.get_current()
     ctx.execution_options.preserve_order = True
@@ -157,13 +159,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--score-reduce")
     p.add_argument("--budget", type=float)
     p.add_argument("--budget-split")
+    p.add_argument("--stop-rule")
     a = p.parse_args(argv)
     try:
         counts = refine_submission(
             a.root, a.weights, a.out, address=a.address, workers=a.workers, device=a.device,
             num_gpus=a.num_gpus, batch_size=a.batch_size, backbone=a.backbone,
             threshold=a.threshold, max_iterations=a.max_iterations, fixed=a.fixed,
-            score_reduce=a.score_reduce, budget=a.budget, budget_split=a.budget_split)
+            score_reduce=a.score_reduce, budget=a.budget, budget_split=a.budget_split,
+            stop_rule=a.stop_rule)
     except (ValueError, OSError) as e:
         print(f"smartrefine.ray: {e}", file=sys.stderr)
         return 2

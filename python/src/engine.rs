@@ -11,7 +11,8 @@ use pyo3::types::PyDict;
 use smartrefine::engine::{self, Device};
 use smartrefine::model::{ModelConfig, Weights};
 use smartrefine::schedule::{
-    BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_THRESHOLD, Policy, ScoreReduce,
+    BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP, DEFAULT_THRESHOLD, Policy,
+    ScoreReduce, StopRule,
 };
 
 use crate::arrays::ArraySource;
@@ -123,7 +124,8 @@ impl Engine {
     /// skipped; `max_iterations` (default: the weights' I); `fixed`: every iteration on every
     /// scene; `score_reduce` (default `DEFAULT_REDUCE`): mean, max, min, top or weighted;
     /// `budget`: at most this many iterations per scene on average; `budget_split` (default
-    /// `DEFAULT_SPLIT`): greedy, paced or even.
+    /// `DEFAULT_SPLIT`): greedy, paced or even; `stop_rule` (default `DEFAULT_STOP`): fall (stop
+    /// when the score falls) or plateau:M (stop unless it rose by at least M).
     #[pyo3(signature = (
         scenes,
         *,
@@ -133,6 +135,7 @@ impl Engine {
         score_reduce = DEFAULT_REDUCE.name(),
         budget = None,
         budget_split = DEFAULT_SPLIT.name(),
+        stop_rule = DEFAULT_STOP.to_string(),
     ))]
     #[allow(clippy::too_many_arguments)]
     fn refine<'py>(
@@ -145,6 +148,7 @@ impl Engine {
         score_reduce: &str,
         budget: Option<f64>,
         budget_split: &str,
+        stop_rule: String,
     ) -> PyResult<Bound<'py, PyDict>> {
         let trained = self.config.iterations;
         let max_iterations = max_iterations.unwrap_or(trained);
@@ -167,6 +171,7 @@ impl Engine {
             reduce: score_reduce.parse::<ScoreReduce>().map_err(value_error)?,
             budget: budget.map(|b| b as f32),
             split: budget_split.parse::<BudgetSplit>().map_err(value_error)?,
+            stop: stop_rule.parse::<StopRule>().map_err(value_error)?,
         };
         let batch = batch_from_py(scenes)?;
         let out = py.detach(|| {

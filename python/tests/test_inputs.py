@@ -123,6 +123,8 @@ def test_options_are_checked(scenes):
         ({"budget": float("nan")}, "budget NaN"),
         ({"score_reduce": "median"}, "unknown score reduction `median`"),
         ({"budget_split": "lazy"}, "unknown budget split `lazy`"),
+        ({"stop_rule": "rise"}, "unknown stop rule `rise`"),
+        ({"stop_rule": "plateau:-1"}, "margin must be a finite score difference"),
     ]:
         with pytest.raises(ValueError, match=words):
             e.refine(scenes, **options)
@@ -181,3 +183,14 @@ def test_an_empty_batch(scenes):
     empty["lane_offsets"] = np.zeros(1, np.int64)
     out = refine(empty)
     assert out["traj"].shape == (0, 6, 30, 2) and out["edges"].shape == (0, 5, 2, 6)
+
+
+def test_stop_rules(scenes):
+    e = engine(WEIGHTS)
+    default = e.refine(scenes)
+    named = e.refine(scenes, stop_rule=sr.DEFAULT_STOP)
+    assert (default["iterations"] == named["iterations"]).all()
+    # Scores lie in [0, 1]: no score rises by 2, so every refined scene stops after one iteration.
+    once = e.refine(scenes, stop_rule="plateau:2")
+    assert set(once["iterations"].tolist()) <= {0, 1}
+    assert (once["iterations"] <= default["iterations"]).all()

@@ -10,11 +10,13 @@ use smartrefine::Result;
 use smartrefine::data::backbone::Backbone;
 use smartrefine::data::synth::SynthConfig;
 use smartrefine::demo::{
-    Av2DemoOptions, DemoOptions, HIGH, LOW, Provenance, TableStyle, provenance, render_cohorts,
-    render_curves, render_table, render_transitions, run as run_demo, run_av2,
+    Av2DemoOptions, DemoOptions, HIGH, LOW, Provenance, TableStyle, provenance, render_calibration,
+    render_cohorts, render_curves, render_table, render_transitions, run as run_demo, run_av2,
 };
 use smartrefine::engine::Device;
-use smartrefine::schedule::{BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, ScoreReduce};
+use smartrefine::schedule::{
+    BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP, ScoreReduce, StopRule,
+};
 use smartrefine::tensor_file::TensorFile;
 
 #[derive(Args)]
@@ -50,6 +52,10 @@ pub struct DemoArgs {
     /// --score-reduce`).
     #[arg(long, value_delimiter = ',', default_values_t = [DEFAULT_REDUCE])]
     score_reduce: Vec<ScoreReduce>,
+    /// Stop rules for the adaptive rows (comma-separated: fall, plateau:M); each threshold and
+    /// reduction runs with each. Default: the engine's default rule (`refine --stop-rule`).
+    #[arg(long, value_delimiter = ',', default_values_t = [DEFAULT_STOP])]
+    stop_rule: Vec<StopRule>,
     /// Compute budgets in iterations per scene (comma-separated), one table row each, run with
     /// the first threshold and reduction on batches of 128 scenes; Fig. 4's budget curve runs
     /// 1..I besides.
@@ -158,6 +164,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         device: args.device,
         thresholds: args.threshold.clone(),
         reductions: args.score_reduce.clone(),
+        stop_rules: args.stop_rule.clone(),
         budgets: args.budget.clone(),
         split: args.budget_split,
         out_dir: args.out.clone(),
@@ -221,6 +228,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
          how many each iteration improves or worsens (error change beyond 1 cm per step):\n"
     );
     print!("{}", render_cohorts(&report.cohorts, style));
+    println!(
+        "\ncalibration of the quality score (calibration.svg), every scene's best mode per \
+         state: mean predicted and target score\nand their correlation over scenes:\n"
+    );
+    print!("{}", render_calibration(&report.calibration, style));
     println!(
         "\nwhat each iteration of a fixed run does: scenes by best-mode FDE, trajectories by their \
          own FDE,\nchanges beyond 1 cm; the last columns: scenes whose mean quality score fell \

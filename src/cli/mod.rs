@@ -18,7 +18,8 @@ use smartrefine::scene::{
     OutputFile, RefineOutput, SceneBatch, SceneFile, output_in, scene_inputs,
 };
 use smartrefine::schedule::{
-    BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_THRESHOLD, Policy, ScoreReduce,
+    BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP, DEFAULT_THRESHOLD, Policy,
+    ScoreReduce, StopRule,
 };
 use smartrefine::{Error, Result};
 
@@ -94,6 +95,10 @@ pub struct PolicyArgs {
     /// refinement").
     #[arg(long, default_value_t = DEFAULT_SPLIT)]
     pub budget_split: BudgetSplit,
+    /// When a running scene stops: fall (the paper's: as soon as its score falls) or
+    /// plateau:M (unless its score rose by at least M).
+    #[arg(long, default_value_t = DEFAULT_STOP)]
+    pub stop_rule: StopRule,
 }
 
 impl PolicyArgs {
@@ -106,6 +111,7 @@ impl PolicyArgs {
             reduce: self.score_reduce,
             budget: self.budget,
             split: self.budget_split,
+            stop: self.stop_rule,
         };
         policy.check()?;
         Ok(policy)

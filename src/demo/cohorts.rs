@@ -41,12 +41,19 @@ pub struct Cohort {
 }
 
 /// One scene's tracked trajectory: per state i, (d_i, predicted score), and its valid steps.
-struct Track {
-    states: Vec<(f64, f64)>,
-    valid_steps: usize,
+pub(super) struct Track {
+    pub(super) states: Vec<(f64, f64)>,
+    pub(super) valid_steps: usize,
 }
 
-fn track(batch: &SceneBatch, s: usize, states: &[&[f32]], scores: &RefineOutput) -> Option<Track> {
+/// Scene `s`'s track over `states` (the proposals, then the fixed runs' trajectories), its
+/// scores from `scores`; `None` without a valid step.
+pub(super) fn track(
+    batch: &SceneBatch,
+    s: usize,
+    states: &[&[f32]],
+    scores: &RefineOutput,
+) -> Option<Track> {
     let (k, t) = (batch.modes, batch.steps);
     let gt = &batch.gt.as_ref()?[s * t * 2..(s + 1) * t * 2];
     let valid: Vec<usize> = (0..t)
@@ -86,6 +93,19 @@ fn track(batch: &SceneBatch, s: usize, states: &[&[f32]], scores: &RefineOutput)
     })
 }
 
+/// The training target of every state of a track: clamp((d_max - d_i) / (d_max - d_min + 1e-6),
+/// 0, 1).
+pub(super) fn targets(tr: &Track) -> Vec<f64> {
+    let d = tr.states.iter().map(|x| x.0);
+    let (lo, hi) = d.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    tr.states
+        .iter()
+        .map(|x| ((hi - x.0) / (hi - lo + 1e-6)).clamp(0.0, 1.0))
+        .collect()
+}
+
 /// The low and high cohorts over the states of the fixed runs (`fixed[n - 1]`: n iterations on
 /// every scene; the scores come from the last of them, which holds every state's).
 pub fn cohorts(batch: &SceneBatch, fixed: &[RefineOutput]) -> Vec<Cohort> {
@@ -97,16 +117,6 @@ pub fn cohorts(batch: &SceneBatch, fixed: &[RefineOutput]) -> Vec<Cohort> {
     let tracks: Vec<Track> = (0..batch.scenes())
         .filter_map(|s| track(batch, s, &states, last))
         .collect();
-    let targets = |tr: &Track| -> Vec<f64> {
-        let d = tr.states.iter().map(|x| x.0);
-        let (lo, hi) = d.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-            (lo.min(v), hi.max(v))
-        });
-        tr.states
-            .iter()
-            .map(|x| ((hi - x.0) / (hi - lo + 1e-6)).clamp(0.0, 1.0))
-            .collect()
-    };
     let cohort = |name: String, keep: &dyn Fn(f64) -> bool| {
         let members: Vec<(&Track, Vec<f64>)> = tracks
             .iter()

@@ -7,6 +7,7 @@
 //! file runs the synthetic experiment.
 
 mod av2;
+mod calibration;
 mod cohorts;
 mod curves;
 mod figures;
@@ -28,10 +29,16 @@ use crate::flops::Work;
 use crate::metrics::{Metrics, evaluate, probabilities, scene_errors, truth_smoothness};
 use crate::model::Weights;
 use crate::scene::{RefineOutput, SceneBatch};
-use crate::schedule::{BudgetSplit, DEFAULT_THRESHOLD, Policy, ScoreReduce};
+use crate::schedule::{
+    BudgetSplit, DEFAULT_STOP, DEFAULT_THRESHOLD, Policy, ScoreReduce, StopRule,
+};
 use crate::tensor_file::{FileError, TensorFile};
 
 pub use av2::{Av2DemoOptions, Av2DemoReport, Av2SceneReport, run_av2};
+pub use calibration::{
+    Calibration, ReliabilityBin, StateCalibration, calibration, draw_calibration,
+    render_calibration,
+};
 pub use cohorts::{Cohort, CohortStep, HIGH, LOW, cohorts, render_cohorts};
 pub use curves::{Curve, CurveKind, Point, capped, render_curves};
 pub use iterations::{Transition, render_transitions, transitions};
@@ -57,6 +64,9 @@ pub struct DemoOptions {
     /// Score reductions for the adaptive rows: every threshold runs with each (empty: the
     /// engine's default). The budget runs use the first threshold and the first reduction.
     pub reductions: Vec<ScoreReduce>,
+    /// Stop rules for the adaptive rows: every threshold and reduction runs with each (empty: the
+    /// engine's default). The budget runs use the first.
+    pub stop_rules: Vec<StopRule>,
     /// Compute budgets (iterations per scene), one table row each; Fig. 4's budget curve runs
     /// 1..I whatever this holds.
     pub budgets: Vec<f32>,
@@ -113,6 +123,8 @@ pub struct DemoReport {
     pub curves: Vec<Curve>,
     /// Fig. 5's cohorts: low and high target quality before refinement.
     pub cohorts: Vec<Cohort>,
+    /// Calibration of the quality scores (beside Fig. 5: `calibration.svg`).
+    pub calibration: Calibration,
     /// Smoothness of the ground truth (`metrics::truth_smoothness`), the yardstick of the
     /// smoothness column.
     pub truth_smoothness: Option<f64>,
@@ -306,6 +318,11 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
     } else {
         options.reductions.clone()
     };
+    let stop_rules = if options.stop_rules.is_empty() {
+        vec![DEFAULT_STOP]
+    } else {
+        options.stop_rules.clone()
+    };
     let automatic = options.thresholds.is_empty();
     let thresholds = if automatic {
         automatic_thresholds(&mut engine, &set, reductions[0])?
@@ -319,7 +336,7 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
             budgets.push(b);
         }
     }
-    let adaptive_runs = thresholds.len() * reductions.len();
+    let adaptive_runs = thresholds.len() * reductions.len() * stop_rules.len();
     let runs = (iterations + adaptive_runs + budgets.len()) as u64 * set.batch.scenes() as u64;
     let progress = bar(options.progress, runs, "refining");
     let mut fixed = Vec::with_capacity(iterations);
@@ -353,15 +370,25 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
     let mut all_curves = vec![fixed_curve];
     let mut adaptive = Vec::with_capacity(adaptive_runs);
     for &reduce in &reductions {
-        for &threshold in &thresholds {
-            progress.set_message(format!("adaptive, threshold {threshold} {reduce}"));
+        for (&threshold, &stop) in thresholds
+            .iter()
+            .flat_map(|t| stop_rules.iter().map(move |r| (t, r)))
+        {
+            // The rule is named where it is not the default or where the rows compare rules.
+            let name = if stop == DEFAULT_STOP && stop_rules.len() == 1 {
+                format!("{threshold} {reduce}")
+            } else {
+                format!("{threshold} {reduce} {stop}")
+            };
+            progress.set_message(format!("adaptive, threshold {name}"));
             let policy = Policy {
                 reduce,
+                stop,
                 ..Policy::adaptive(threshold, iterations)
             };
             let (out, seconds) = timed_refine(&mut engine, &set.batch, &policy, &progress)?;
             rows.push(row(
-                format!("adaptive {threshold} {reduce}"),
+                format!("adaptive {name}"),
                 &set.batch,
                 &out,
                 &engine,
@@ -375,7 +402,7 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
             }
             points.push(curves::point(&set.batch, &out, iterations as f64)?);
             all_curves.push(Curve {
-                label: format!("adaptive {threshold} {reduce}, I' = 1..{iterations}"),
+                label: format!("adaptive {name}, I' = 1..{iterations}"),
                 kind: CurveKind::Adaptive,
                 points,
             });
@@ -386,7 +413,7 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
         &mut engine,
         &set.batch,
         options,
-        (thresholds[0], reductions[0]),
+        (thresholds[0], reductions[0], stop_rules[0]),
         &budgets,
         &progress,
     )?;
@@ -418,6 +445,10 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
     let path = options.out_dir.join("quality-scores.svg");
     figures::quality_scores(&path, &cohorts)?;
     pictures.push(path);
+    let calibration = calibration(&set.batch, &fixed, reductions[0]);
+    let path = options.out_dir.join("calibration.svg");
+    draw_calibration(&path, &calibration)?;
+    pictures.push(path);
     drawing.finish_and_clear();
 
     Ok(DemoReport {
@@ -430,6 +461,7 @@ pub fn run(options: &DemoOptions) -> Result<DemoReport> {
         transitions: transitions(&set, &fixed),
         curves: all_curves,
         cohorts,
+        calibration,
         truth_smoothness: truth_smoothness(&set.batch),
         synth_scenes_per_second: set.batch.scenes() as f64 / synth_seconds.max(1e-9),
     })
@@ -441,16 +473,19 @@ fn budget_runs(
     engine: &mut Engine,
     batch: &SceneBatch,
     options: &DemoOptions,
-    (threshold, reduce): (f32, ScoreReduce),
+    (threshold, reduce, stop): (f32, ScoreReduce, StopRule),
     budgets: &[f32],
     progress: &ProgressBar,
 ) -> Result<(Vec<Row>, Curve)> {
     let iterations = engine.config().iterations;
-    let split = if options.split == BudgetSplit::default() {
+    let mut split = if options.split == BudgetSplit::default() {
         String::new()
     } else {
         format!(", {}", options.split)
     };
+    if stop != DEFAULT_STOP {
+        split.push_str(&format!(", {stop}"));
+    }
     let mut curve = Curve {
         label: format!("budget B = 1..{iterations} ({threshold} {reduce}{split})"),
         kind: CurveKind::Budget,
@@ -462,6 +497,7 @@ fn budget_runs(
         let policy = Policy {
             reduce,
             split: options.split,
+            stop,
             ..Policy::adaptive(threshold, iterations).with_budget(budget)
         };
         let (out, seconds) = timed_refine(engine, batch, &policy, progress)?;

@@ -11,5 +11,6 @@ pub use driver::refine;
 pub(crate) use per_scene::scene_output;
 pub use per_scene::{PerSceneBackend, SceneKernel, SceneOutput, SceneStates};
 pub use policy::{
-    BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_THRESHOLD, Policy, ScoreReduce,
+    BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP, DEFAULT_THRESHOLD, Policy,
+    ScoreReduce, StopRule,
 };

@@ -1,5 +1,6 @@
-//! Algorithm 1 of the paper as a policy: when a scene is skipped, when it stops, how the K mode
-//! scores become one number per scene, and how a compute budget is shared out between scenes.
+//! Algorithm 1 of the paper as a policy: when a scene is skipped, when it stops (the paper's
+//! rule or a margin on the score's rise), how the K mode scores become one number per scene, and
+//! how a compute budget is shared out between scenes.
 
 use std::fmt;
 use std::str::FromStr;
@@ -162,6 +163,77 @@ impl fmt::Display for BudgetSplit {
     }
 }
 
+/// When a running scene stops after an iteration, from its reduced score before (`previous`)
+/// and after (`current`) that iteration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StopRule {
+    /// The paper's Algorithm 1: stop as soon as the score falls (an equal score keeps going).
+    Fall,
+    /// Stop unless the score rose by at least the margin M (>= 0): refinement that no longer
+    /// pays shows as a plateau of the score. `Plateau(0.0)` is `Fall`.
+    Plateau(f32),
+}
+
+/// The engine's default stop rule, the one place it is set: the library (`Policy::adaptive`,
+/// `Policy::default_adaptive`), the command line (`--stop-rule`), Python and the demo read it.
+/// `plateau:0.03`, chosen on validation scenes (seeds 3 and 4, both horizons, the calibrated
+/// `-lanes` weights; docs/calibration.md): within 1% of fixed-5 minFDE at 2.2-2.6 mean
+/// iterations, where the paper's `fall` ran 3.1-3.6.
+pub const DEFAULT_STOP: StopRule = StopRule::Plateau(0.03);
+
+impl Default for StopRule {
+    fn default() -> Self {
+        DEFAULT_STOP
+    }
+}
+
+impl StopRule {
+    /// Whether a scene runs another iteration. A NaN score never stops a scene (as the paper's
+    /// `current < previous` is false for NaN).
+    pub fn continues(self, previous: f32, current: f32) -> bool {
+        match self {
+            Self::Fall => !(current < previous),
+            Self::Plateau(margin) => !(current < previous + margin),
+        }
+    }
+
+    /// Checks the margin: finite and at least 0.
+    pub fn check(self) -> Result<()> {
+        match self {
+            Self::Plateau(m) if !(m.is_finite() && m >= 0.0) => Err(Error::Input(format!(
+                "--stop-rule plateau:{m}: the margin must be a finite score difference, at least 0"
+            ))),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl FromStr for StopRule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("unknown stop rule `{s}` (expected fall or plateau:M, M >= 0)");
+        if s == "fall" {
+            return Ok(Self::Fall);
+        }
+        let margin = s
+            .strip_prefix("plateau:")
+            .and_then(|m| m.parse::<f32>().ok())
+            .ok_or_else(bad)?;
+        let rule = Self::Plateau(margin);
+        rule.check().map_err(|e| e.to_string())?;
+        Ok(rule)
+    }
+}
+
+impl fmt::Display for StopRule {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Fall => f.write_str("fall"),
+            Self::Plateau(m) => write!(f, "plateau:{m}"),
+        }
+    }
+}
+
 /// The engine's default adaptive threshold: the paper's 0.5. The numbers it was kept on are in the
 /// README ("Choosing the defaults").
 pub const DEFAULT_THRESHOLD: f32 = 0.5;
@@ -181,6 +253,8 @@ pub struct Policy {
     pub budget: Option<f32>,
     /// How each round's share of the budget is sized.
     pub split: BudgetSplit,
+    /// When a running scene stops.
+    pub stop: StopRule,
 }
 
 impl Policy {
@@ -201,6 +275,7 @@ impl Policy {
             reduce: ScoreReduce::default(),
             budget: None,
             split: BudgetSplit::default(),
+            stop: StopRule::default(),
         }
     }
 
@@ -219,6 +294,7 @@ impl Policy {
 
     /// Checks the options that do not depend on the weights.
     pub fn check(&self) -> Result<()> {
+        self.stop.check()?;
         if let Some(b) = self.budget
             && !(b.is_finite() && b >= 0.0)
         {
@@ -236,9 +312,9 @@ impl Policy {
     }
 
     /// Whether a scene whose score went from `previous` to `current` runs another iteration
-    /// (the iteration budget aside): it stops as soon as the score falls.
+    /// (the iteration budget aside), by the policy's stop rule.
     pub fn continues(&self, previous: f32, current: f32) -> bool {
-        self.fixed || !(current < previous)
+        self.fixed || self.stop.continues(previous, current)
     }
 
     /// Scene-iterations a batch of `scenes` scenes may spend: floor(B * S + 1e-6), with B taken
@@ -316,6 +392,46 @@ mod tests {
             assert_eq!(s.to_string().parse::<BudgetSplit>(), Ok(s));
         }
         assert!("lazy".parse::<BudgetSplit>().is_err());
+        for r in [
+            StopRule::Fall,
+            StopRule::Plateau(0.02),
+            StopRule::Plateau(0.0),
+        ] {
+            assert_eq!(r.to_string().parse::<StopRule>(), Ok(r));
+        }
+        for bad in [
+            "rise",
+            "plateau",
+            "plateau:",
+            "plateau:-0.1",
+            "plateau:nan",
+            "plateau:inf",
+        ] {
+            assert!(bad.parse::<StopRule>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn stop_rules() {
+        assert!(StopRule::Fall.continues(0.4, 0.4));
+        assert!(!StopRule::Fall.continues(0.4, 0.39));
+        assert!(StopRule::Fall.continues(0.4, f32::NAN), "NaN never stops");
+        let p = StopRule::Plateau(0.05);
+        assert!(p.continues(0.4, 0.46));
+        assert!(!p.continues(0.4, 0.44), "a rise below the margin stops");
+        assert!(!p.continues(0.4, 0.3));
+        assert!(p.continues(0.4, f32::NAN));
+        assert_eq!(Policy::default_adaptive(5).stop, DEFAULT_STOP);
+        let bad = Policy {
+            stop: StopRule::Plateau(-1.0),
+            ..Policy::default_adaptive(5)
+        };
+        assert!(bad.check().unwrap_err().to_string().contains("--stop-rule"));
+        let fixed = Policy {
+            stop: StopRule::Plateau(0.5),
+            ..Policy::fixed(5)
+        };
+        assert!(fixed.continues(0.4, 0.41), "a fixed run ignores the rule");
     }
 
     #[test]
