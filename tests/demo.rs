@@ -100,6 +100,9 @@ fn demo_prints_the_table_and_writes_every_picture() {
         "high (target > 0.8)",
         "iteration 5",
         "5 vs 4",
+        "calibration of the quality score",
+        "correlation",
+        "AUC",
     ] {
         assert!(out.contains(row), "output lacks `{row}`:\n{out}");
     }
@@ -109,8 +112,16 @@ fn demo_prints_the_table_and_writes_every_picture() {
         .filter(|l| l.ends_with(".svg"))
         .map(PathBuf::from)
         .collect();
-    assert_eq!(pictures.len(), 4, "two scenes, accuracy and scores:\n{out}");
-    for name in ["accuracy-vs-iterations.svg", "quality-scores.svg"] {
+    assert_eq!(
+        pictures.len(),
+        5,
+        "two scenes, accuracy, scores and calibration:\n{out}"
+    );
+    for name in [
+        "accuracy-vs-iterations.svg",
+        "quality-scores.svg",
+        "calibration.svg",
+    ] {
         assert!(
             pictures.contains(&dir.join(name)),
             "{name} missing from\n{out}"
