@@ -6,10 +6,14 @@
 mod common;
 mod gpu_common;
 
+use std::path::Path;
+use std::sync::Arc;
+
 use common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::fused::FusedCpuBackend;
 use smartrefine::metrics::{probabilities, softmax};
+use smartrefine::model::Weights;
 use smartrefine::scene::{RefineOutput, SceneBatch};
 use smartrefine::schedule::{Backend, Iterated, Policy, ScoreReduce, StopRule, refine};
 use smartrefine::{Error, Result};
@@ -138,14 +142,21 @@ fn expected_counts(batch: &SceneBatch, fixed: &RefineOutput, policy: &Policy) ->
         .collect()
 }
 
+/// The shipped argo1 weights (their trained scores make the rules differ on the fixture's scenes).
+fn shipped_argo1() -> Arc<Weights> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/argo1-lanes.safetensors");
+    Arc::new(Weights::load(&path).unwrap())
+}
+
 fn check_path(name: &str, backend: &mut dyn Backend) {
-    let w = weights("argo1");
+    let w = shipped_argo1();
     let batch = scenes("argo1");
     let fixed = refine(backend, &w.config, &batch, &Policy::fixed(5)).unwrap();
+    let mut all = Vec::new();
     for stop in [
         StopRule::Fall,
-        StopRule::Plateau(0.001),
-        StopRule::Plateau(0.01),
+        StopRule::Plateau(0.03),
+        StopRule::Plateau(0.1),
     ] {
         let policy = Policy {
             stop,
@@ -156,19 +167,24 @@ fn check_path(name: &str, backend: &mut dyn Backend) {
         let want = expected_counts(&batch, &fixed, &policy);
         eprintln!("{name} {stop}: {:?}", got.iterations);
         assert_eq!(got.iterations, want, "{name} {stop}");
+        all.push(got.iterations);
     }
+    assert!(
+        all[0] != all[1] || all[1] != all[2],
+        "{name}: the rules should differ on these scenes"
+    );
 }
 
 #[test]
 fn every_cpu_path_stops_by_the_rule() {
-    let w = weights("argo1");
+    let w = shipped_argo1();
     check_path("reference", &mut CpuBackend::new(w.clone()));
     check_path("fused", &mut FusedCpuBackend::new(w));
 }
 
 #[test]
 fn the_gpu_path_stops_by_the_rule() {
-    let w = weights("argo1");
+    let w = shipped_argo1();
     if let Some(mut gpu) = gpu_common::gpu_backend(&w) {
         check_path("gpu", &mut gpu);
     }

@@ -2,10 +2,11 @@
 //! run saw (200 scenes of seed 31 per horizon, fused CPU path): they load with the
 //! configuration their names promise, say they were trained and for which backbone, and
 //!
-//! - `-lanes` (the default, behind the strong lanes backbone): the issue's goals where this set
-//!   meets them, and the measured value with a little slack where it does not (each bound in
-//!   `ARGO1_LANES` / `AV2_LANES` says which; the README's "Goals" reports them on 1,000 held-out
-//!   scenes of seed 41);
+//! - `-lanes` (the default, behind the strong lanes backbone, with calibrated score heads): the
+//!   goals of issues 20 and before where this set meets them (accuracy and iterations of the
+//!   default adaptive policy, the budget, the score calibration after each iteration), and the
+//!   measured value with a little slack where it does not (each bound in `ARGO1_LANES` /
+//!   `AV2_LANES` says which; docs/calibration.md reports them on 1,000 held-out scenes of seed 41);
 //! - `-synth` (behind the kinematic backbone): five fixed iterations cut minFDE by at least 20%
 //!   (measured: argo1 1.8905 -> 1.3174 m, av2 7.1101 -> 4.7928 m).
 
@@ -14,11 +15,12 @@ use std::path::{Path, PathBuf};
 use smartrefine::data::backbone::Backbone;
 use smartrefine::data::synth::SynthConfig;
 use smartrefine::data::synthetic_set_with;
+use smartrefine::demo::calibration;
 use smartrefine::engine::{Device, Engine};
 use smartrefine::metrics::{Metrics, evaluate, truth_smoothness};
 use smartrefine::model::Weights;
 use smartrefine::scene::{RefineOutput, SceneBatch};
-use smartrefine::schedule::Policy;
+use smartrefine::schedule::{Policy, ScoreReduce};
 use smartrefine::tensor_file::TensorFile;
 
 /// The test set: a seed used by no training, validation or tuning run.
@@ -52,6 +54,11 @@ fn load(
         let used: u64 = meta[seed_key].parse().unwrap();
         assert_ne!(used, SEED, "{seed_key}: the test set must be held out");
     }
+    for seed_key in ["score_head_train_seed", "score_head_val_seed"] {
+        if let Some(used) = meta.get(seed_key) {
+            assert_ne!(used.parse::<u64>().unwrap(), SEED, "{seed_key}: held out");
+        }
+    }
     let weights = Weights::load(&path).unwrap();
     let c = &weights.config;
     assert_eq!(
@@ -75,36 +82,49 @@ struct Bounds {
     fixed5_vs_backbone: f64,
     /// default adaptive / fixed-5 at most (goal: 1.01).
     adaptive_vs_fixed5: f64,
-    /// mean iterations of the default adaptive policy at most (goal: 3.0).
+    /// mean iterations of the default adaptive policy at most (goals: 2.2 argo1, 2.5 av2).
     adaptive_iterations: f64,
     /// budget 2 / fixed-2 at most (goal: 0.99).
     budget_vs_fixed2: f64,
     /// refined smoothness / ground truth at most (goal: 2.0).
     smoothness_vs_truth: f64,
+    /// |mean predicted - mean target| of the best mode's score at every state after the
+    /// backbone's at most (goal: 0.1).
+    calibration_gap: f64,
+    /// correlation of predicted and target scores at every state after the backbone's at least
+    /// (goal: 0.4).
+    calibration_correlation: f64,
 }
 
-/// Measured: backbone 0.6941, fixed-5 0.5269 (-24.1%), adaptive 0.5349 (+1.52%) at 2.54
-/// iterations, fixed-2 0.5374, budget 2 0.5387 (+0.23%); smoothness 0.0148 against 0.0109.
-/// Goals not met on these 200 scenes (met on the 1,000 of seed 41): adaptive within 1% of fixed-5,
-/// the budget 1% below fixed-2.
+/// Measured (calibrated head, default stop rule plateau:0.03): backbone 0.6941, fixed-5 0.5269
+/// (-24.1%), adaptive 0.5339 (+1.32%) at 2.13 iterations, fixed-2 0.5374, budget 2 0.5389 (+0.28%);
+/// smoothness 0.0148 against 0.0109; calibration after the backbone's state: mean gaps at most 0.032,
+/// correlations 0.37-0.43. Goals not met on these 200 scenes (met on the 1,000 of seed 41,
+/// docs/calibration.md): adaptive within 1% of fixed-5, the budget 1% below fixed-2 (not robust
+/// there either), correlation 0.4.
 const ARGO1_LANES: Bounds = Bounds {
     fixed5_vs_backbone: 0.96,
     adaptive_vs_fixed5: 1.02,
-    adaptive_iterations: 3.0,
+    adaptive_iterations: 2.2,
     budget_vs_fixed2: 1.005,
     smoothness_vs_truth: 2.0,
+    calibration_gap: 0.1,
+    calibration_correlation: 0.35,
 };
 
-/// Measured: backbone 2.2445, fixed-5 2.2115 (-1.5%), adaptive 2.2068 (-0.21%) at 4.12
-/// iterations, fixed-2 2.2447, budget 2 2.2563 (+0.52%); smoothness 0.0173 against 0.0102.
-/// Goals not met on these 200 scenes: the 4% gain (met on the 1,000 of seed 41: -4.7%), 3.0
-/// adaptive iterations and the budget 1% below fixed-2 (neither met on seed 41 either).
+/// Measured: backbone 2.2445, fixed-5 2.2115 (-1.5%), adaptive 2.2216 (+0.46%) at 2.52 iterations,
+/// fixed-2 2.2447, budget 2 2.2448 (+0.01%); smoothness 0.0173 against 0.0102; calibration: mean
+/// gaps at most 0.016, correlations 0.40-0.45. Goals not met on these 200 scenes: the 4% gain (met
+/// on the 1,000 of seed 41: -4.7%), 2.5 adaptive iterations (seed 41: 2.58) and the budget 1% below
+/// fixed-2 (seed 41: -0.05%).
 const AV2_LANES: Bounds = Bounds {
     fixed5_vs_backbone: 0.995,
     adaptive_vs_fixed5: 1.01,
-    adaptive_iterations: 4.5,
+    adaptive_iterations: 2.6,
     budget_vs_fixed2: 1.01,
     smoothness_vs_truth: 2.0,
+    calibration_gap: 0.1,
+    calibration_correlation: 0.38,
 };
 
 fn lanes_bounds(preset: SynthConfig, segments: usize, bounds: &Bounds) {
@@ -115,9 +135,13 @@ fn lanes_bounds(preset: SynthConfig, segments: usize, bounds: &Bounds) {
         Backbone::Lanes,
     );
     let backbone = evaluate(&batch, &batch.traj, None).unwrap();
-    let (_, fixed5, _) = run(&mut engine, &batch, &Policy::fixed(5));
-    let (_, fixed2, _) = run(&mut engine, &batch, &Policy::fixed(2));
+    let fixed: Vec<RefineOutput> = (1..=5)
+        .map(|n| engine.refine(&batch, &Policy::fixed(n)).unwrap())
+        .collect();
+    let metrics = |o: &RefineOutput| evaluate(&batch, &o.traj, Some(&o.pi)).unwrap();
+    let (fixed5, fixed2) = (metrics(&fixed[4]), metrics(&fixed[1]));
     let (_, adaptive, adaptive_iterations) = run(&mut engine, &batch, &Policy::default_adaptive(5));
+    let scores = calibration(&batch, &fixed, ScoreReduce::default());
     let budget_policy = Policy::default_adaptive(5).with_budget(2.0);
     let (budget_out, budget, budget_iterations) = run(&mut engine, &batch, &budget_policy);
     let truth = truth_smoothness(&batch).unwrap();
@@ -125,7 +149,7 @@ fn lanes_bounds(preset: SynthConfig, segments: usize, bounds: &Bounds) {
         "{preset}: minFDE backbone {:.4}, fixed-5 {:.4} ({:+.1}%), adaptive {:.4} ({:+.2}% of \
          fixed-5) at {adaptive_iterations:.2} iterations, fixed-2 {:.4}, budget 2 {:.4} \
          ({:+.2}%) at {budget_iterations:.2}; smoothness ground truth {truth:.4}, fixed-5 {:.4}, \
-         adaptive {:.4}",
+         adaptive {:.4}; calibration (predicted/target, correlation) {}",
         backbone.min_fde,
         fixed5.min_fde,
         100.0 * (fixed5.min_fde / backbone.min_fde - 1.0),
@@ -136,8 +160,26 @@ fn lanes_bounds(preset: SynthConfig, segments: usize, bounds: &Bounds) {
         100.0 * (budget.min_fde / fixed2.min_fde - 1.0),
         fixed5.smoothness,
         adaptive.smoothness,
+        scores
+            .states
+            .iter()
+            .map(|c| format!("{:.3}/{:.3} {:.2}", c.predicted, c.target, c.correlation))
+            .collect::<Vec<_>>()
+            .join(", "),
     );
     println!("{report}");
+    for c in &scores.states[1..] {
+        assert!(
+            (c.predicted - c.target).abs() <= bounds.calibration_gap,
+            "state {}: calibrated mean: {report}",
+            c.state
+        );
+        assert!(
+            c.correlation >= bounds.calibration_correlation,
+            "state {}: correlation: {report}",
+            c.state
+        );
+    }
     let b = bounds;
     assert!(
         fixed5.min_fde <= b.fixed5_vs_backbone * backbone.min_fde,
