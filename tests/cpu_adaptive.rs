@@ -2,6 +2,7 @@
 //! a scene that stops after iteration n must equal the official state after n iterations, for
 //! every score reduction (top and weighted weigh the modes by the batch's probabilities before
 //! refinement - uniform in the fixtures - and by the softmax of the iteration's logits after).
+//! The stop rule is the paper's (`StopRule::Fall`), which the official outputs follow.
 
 mod common;
 
@@ -9,7 +10,7 @@ use common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::metrics::softmax;
 use smartrefine::scene::RefineOutput;
-use smartrefine::schedule::{Policy, ScoreReduce, refine};
+use smartrefine::schedule::{Policy, ScoreReduce, StopRule, refine};
 
 /// Algorithm 1 applied to the official scores and logits (`pi_iter` [S, I, K]): the iterations
 /// each scene should run.
@@ -180,6 +181,7 @@ fn adaptive_outputs_equal_the_official_state_at_each_scenes_stop() {
         let policy = Policy {
             threshold,
             reduce,
+            stop: StopRule::Fall,
             ..Policy::adaptive(threshold, 5)
         };
         let out = run(case, &policy);
@@ -193,6 +195,7 @@ fn adaptive_outputs_equal_the_official_state_at_each_scenes_stop() {
 fn a_smaller_iteration_budget_stops_every_scene_there() {
     let policy = Policy {
         reduce: ScoreReduce::Max,
+        stop: StopRule::Fall,
         ..Policy::adaptive(1.0, 2)
     };
     let out = run("bench32", &policy);
@@ -218,6 +221,7 @@ fn a_scene_gives_the_same_result_alone_and_in_the_full_batch() {
     let batch = scenes("av2");
     let policy = Policy {
         reduce: ScoreReduce::Mean,
+        stop: StopRule::Fall,
         ..Policy::adaptive(0.79, 5)
     };
     let mut backend = CpuBackend::new(weights);
