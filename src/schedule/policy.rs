@@ -446,11 +446,20 @@ mod tests {
 
     #[test]
     fn skip_and_stop_rules() {
-        let p = Policy::adaptive(0.5, 5);
+        let p = Policy {
+            stop: StopRule::Fall,
+            ..Policy::adaptive(0.5, 5)
+        };
         assert!(!p.refines(0.51));
         assert!(p.refines(0.5), "skip needs q0 strictly above the threshold");
-        assert!(p.continues(0.4, 0.4), "an equal score keeps going");
+        assert!(
+            p.continues(0.4, 0.4),
+            "the paper's rule: an equal score keeps going"
+        );
         assert!(!p.continues(0.4, 0.39));
+        let d = Policy::adaptive(0.5, 5);
+        assert_eq!(d.stop, StopRule::Plateau(0.03), "the default rule");
+        assert!(!d.continues(0.4, 0.4) && !d.continues(0.4, 0.42) && d.continues(0.4, 0.44));
         let f = Policy::fixed(5);
         assert!(f.refines(0.99) && f.continues(0.9, 0.1));
     }
