@@ -1,5 +1,5 @@
 //! Runs a batch through a backend under a policy: score, skip, iterate the scenes still running,
-//! stop each one when its score falls, and assemble the output. Under a budget each round
+//! stop each one by the policy's stop rule, and assemble the output. Under a budget each round
 //! refines only the lowest-scored running scenes its share of the budget pays for. Large batches
 //! run in chunks; without a budget scenes are independent, so chunking never changes a result;
 //! with one, each chunk gets the budget of its own scenes (see `refine`).
