@@ -123,12 +123,11 @@ pub fn calibration(batch: &SceneBatch, fixed: &[RefineOutput], reduce: ScoreRedu
     }
     let mut bins = vec![(0usize, 0.0, 0.0); BINS];
     for ((_, t), g) in tracks.iter().zip(&goals) {
-        for i in 1..n {
-            let q = t.states[i].1;
+        for (&(_, q), &goal) in t.states.iter().zip(g).skip(1) {
             let b = ((q * BINS as f64).floor().max(0.0) as usize).min(BINS - 1);
             bins[b].0 += 1;
             bins[b].1 += q;
-            bins[b].2 += g[i];
+            bins[b].2 += goal;
         }
     }
     out.reliability = bins

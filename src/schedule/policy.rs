@@ -189,7 +189,8 @@ impl Default for StopRule {
 
 impl StopRule {
     /// Whether a scene runs another iteration. A NaN score never stops a scene (as the paper's
-    /// `current < previous` is false for NaN).
+    /// `current < previous` is false for NaN), hence the negated comparisons.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn continues(self, previous: f32, current: f32) -> bool {
         match self {
             Self::Fall => !(current < previous),
