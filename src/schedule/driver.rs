@@ -1,5 +1,5 @@
 //! Runs a batch through a backend under a policy: score, skip, iterate the agents still running,
-//! stop each one when its own score falls, and assemble the output. The scheduler's unit is the
+//! stop each one by the policy's stop rule on its own scores, and assemble the output. The scheduler's unit is the
 //! agent (a row of the batch; one per scene in a one-agent batch): each agent's quality score
 //! decides for it alone. Under a budget each round refines only the lowest-scored running agents
 //! its share of the budget pays for. Large batches run in chunks of whole scenes; without a
