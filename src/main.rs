@@ -11,6 +11,10 @@ fn main() {
     let args = cli::Cli::parse();
     if let Err(e) = cli::run(args) {
         eprintln!("smartrefine: {e}");
+        // The library names its own terms; the command line says which option to type.
+        if matches!(e, smartrefine::Error::Device(_)) {
+            eprintln!("smartrefine: (on the command line, `--device cpu` runs the CPU path)");
+        }
         std::process::exit(2);
     }
 }

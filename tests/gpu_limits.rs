@@ -43,7 +43,7 @@ fn default_limits_run_the_kernels_that_fit_and_name_the_limit_otherwise() {
         assert!(
             err.contains("`attend` kernel")
                 && err.contains("max_compute_workgroup_storage_size = 16384")
-                && err.contains("--device cpu"),
+                && err.contains("Device::Cpu"),
             "{err}"
         );
     }

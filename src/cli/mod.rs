@@ -113,6 +113,10 @@ impl PolicyArgs {
             split: self.budget_split,
             stop: self.stop_rule,
         };
+        policy
+            .stop
+            .check()
+            .map_err(|e| Error::Input(format!("--stop-rule {}: {e}", self.stop_rule)))?;
         policy.check().map_err(|e| budget_hint(self.budget, e))?;
         Ok(policy)
     }

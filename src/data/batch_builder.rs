@@ -16,14 +16,18 @@ pub struct SceneInput<'a> {
     pub history: &'a [[f64; 2]],
     /// Which history steps are observed (None: all).
     pub history_valid: Option<&'a [bool]>,
+    /// The lane graph near the agent, agent frame (what the backbone drives on).
     pub graph: &'a LaneGraph,
+    /// The lane points near the agent, scene frame.
     pub lanes: &'a LanePoints,
     /// The agent now, scene frame.
     pub origin: [f32; 2],
+    /// The agent's heading now (rad, scene frame): the agent frame's x axis.
     pub heading: f32,
     /// The future, T steps, with which steps are observed (None: all); None where the source
     /// has no future.
     pub future: Option<(&'a [[f64; 2]], Option<&'a [bool]>)>,
+    /// Which scene this is; the batch keeps `ids` only when every scene has one.
     pub identity: Option<SceneIdentity>,
 }
 

@@ -12,8 +12,11 @@ pub const DT: f64 = 0.1;
 /// Which way a lane turns (`lane_turn_direction` values).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Turn {
+    /// Straight ahead, or no turn (0).
     None = 0,
+    /// A left turn (1).
     Left = 1,
+    /// A right turn (2).
     Right = 2,
 }
 
@@ -34,6 +37,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 /// `data::backbone`, beside the D and K it takes from the backbone).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SynthConfig {
+    /// The preset's name (`argo1`, `av2`), as parsed and displayed.
     pub name: &'static str,
     /// H, history steps including the present.
     pub history_steps: usize,

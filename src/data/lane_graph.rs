@@ -15,11 +15,15 @@ pub struct GraphLane {
     pub points: Vec<DVec2>,
     /// Indices into `LaneGraph::lanes`.
     pub successors: Vec<usize>,
+    /// Indices into `LaneGraph::lanes` of the segments this one follows.
     pub predecessors: Vec<usize>,
-    /// A same-direction neighbour a vehicle may change into, on the left and on the right.
+    /// A same-direction neighbour a vehicle may change into, on the left.
     pub left: Option<usize>,
+    /// The same on the right.
     pub right: Option<usize>,
+    /// Whether the segment lies inside an intersection.
     pub is_intersection: bool,
+    /// Which way the segment turns.
     pub turn: Turn,
     /// A vehicle may have to stop where this segment ends (a traffic control, or an
     /// intersection entry where the map does not say).
@@ -29,6 +33,7 @@ pub struct GraphLane {
 /// The lanes of one scene, agent frame.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct LaneGraph {
+    /// The segments; the links in each are indices into this list.
     pub lanes: Vec<GraphLane>,
 }
 

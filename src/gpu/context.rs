@@ -46,7 +46,7 @@ impl Requirements {
             if offered < wanted {
                 return Err(Error::Device(format!(
                     "adapter {adapter} offers {name} = {offered}, but the GPU kernels need {wanted}; \
-                     use --device cpu"
+                     the CPU path (Device::Cpu) runs anywhere"
                 )));
             }
         }
@@ -92,7 +92,7 @@ impl GpuContext {
             };
             return Err(Error::Device(format!(
                 "{what} (adapters seen: {seen}); install a Vulkan driver (e.g. mesa-vulkan-drivers) \
-                 or use --device cpu"
+                 or use the CPU path (Device::Cpu)"
             )));
         };
         Self::on_adapter(&adapters[index], needs, cap)

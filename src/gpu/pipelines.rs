@@ -126,7 +126,7 @@ impl Kernel {
         if need > offered {
             return Err(Error::Device(format!(
                 "the `{label}` kernel needs {need} bytes of workgroup memory, but adapter {} \
-                 offers max_compute_workgroup_storage_size = {offered}; use --device cpu",
+                 offers max_compute_workgroup_storage_size = {offered}; the CPU path (Device::Cpu) runs anywhere",
                 ctx.adapter
             )));
         }

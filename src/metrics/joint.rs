@@ -34,8 +34,11 @@ pub const COLLISION_THRESHOLD: f64 = 1.0;
 /// (`agent_origin`, `agent_heading` place it in the scene frame).
 #[derive(Debug, Clone, Copy)]
 pub struct JointInput<'a> {
+    /// K, modes (worlds) per agent.
     pub modes: usize,
+    /// T, future steps.
     pub steps: usize,
+    /// `[S + 1]` scene s owns agents `agent_offsets[s]..agent_offsets[s + 1]`.
     pub agent_offsets: &'a [usize],
     /// `[A, K, T, 2]` predictions, agent frame.
     pub traj: &'a [f32],
@@ -45,8 +48,9 @@ pub struct JointInput<'a> {
     pub gt: &'a [f32],
     /// `[A, T]`, 1 where the ground truth is observed (None: every step).
     pub gt_valid: Option<&'a [u8]>,
-    /// `[A]` agent positions (scene frame) and headings (rad).
+    /// `[A]` agent positions (scene frame, metres).
     pub agent_origin: &'a [[f32; 2]],
+    /// `[A]` agent headings (rad, scene frame).
     pub agent_heading: &'a [f32],
 }
 
@@ -95,16 +99,19 @@ impl JointInput<'_> {
 /// One scene's joint errors.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneJoint {
-    /// `[K]` mean FDE, ADE and brier-FDE over the scene's evaluated agents, per world.
+    /// `[K]` mean FDE over the scene's evaluated agents, per world (metres).
     pub world_fde: Vec<f64>,
+    /// `[K]` mean ADE per world (metres).
     pub world_ade: Vec<f64>,
+    /// `[K]` mean brier-FDE per world, `FDE + (1 - p_world)^2`.
     pub world_brier_fde: Vec<f64>,
     /// The world of the lowest `world_fde`.
     pub best_world: usize,
     /// Agents evaluated (with a valid ground-truth step).
     pub agents: usize,
-    /// Of them, those that miss and those that collide in the best world.
+    /// Of them, those whose FDE in the best world exceeds `MISS_THRESHOLD`.
     pub missed: usize,
+    /// Of them, those that come within `COLLISION_THRESHOLD` of another agent in the best world.
     pub collided: usize,
 }
 
@@ -213,13 +220,19 @@ pub fn scene_joint(input: &JointInput, s: usize) -> Option<SceneJoint> {
 /// The joint metrics over the scenes evaluated.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct JointMetrics {
-    /// Scenes with at least one evaluated agent, and their evaluated agents.
+    /// Scenes with at least one evaluated agent.
     pub scenes: usize,
+    /// Their evaluated agents.
     pub agents: usize,
+    /// avgMinFDE: the mean over scenes of the lowest world FDE (metres).
     pub avg_min_fde: f64,
+    /// avgMinADE: the mean over scenes of the lowest world ADE (metres).
     pub avg_min_ade: f64,
+    /// actorMR: the share of agents whose FDE in their scene's best world exceeds 2 m.
     pub actor_miss_rate: f64,
+    /// avgBrierMinFDE: the mean over scenes of the best world's brier-FDE.
     pub avg_brier_min_fde: f64,
+    /// The share of agents that collide with another in their scene's best world.
     pub actor_collision_rate: f64,
 }
 

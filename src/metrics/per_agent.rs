@@ -17,9 +17,13 @@ pub const MISS_THRESHOLD: f32 = 2.0;
 pub struct Metrics {
     /// Scenes with at least one valid ground-truth step.
     pub scenes: usize,
+    /// minADE: mean over the valid steps of the best mode's error (metres).
     pub min_ade: f64,
+    /// minFDE: the best mode's error at the last valid step (metres).
     pub min_fde: f64,
+    /// The share of scenes whose minFDE exceeds `MISS_THRESHOLD`.
     pub miss_rate: f64,
+    /// brier-minFDE: minFDE + (1 - p_best)^2.
     pub brier_min_fde: f64,
     /// Mean |p[t+1] - 2 p[t] + p[t-1]| (metres) over the evaluated scenes, every mode and steps
     /// t = 0..T-2, with p[-1] = (0, 0), the agent now (see `smoothness`).
@@ -29,8 +33,11 @@ pub struct Metrics {
 /// One scene's errors for its best mode.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SceneErrors {
+    /// The mode of the lowest endpoint error.
     pub best_mode: usize,
+    /// Its mean error over the valid steps (metres, agent frame).
     pub ade: f32,
+    /// Its error at the last valid step (metres).
     pub fde: f32,
     /// Probability of the best mode.
     pub probability: f32,

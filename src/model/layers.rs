@@ -7,13 +7,18 @@ pub const LAYER_NORM_EPS: f32 = 1e-5;
 /// `y = W x + b` with `W` stored row-major as `[outputs, inputs]` (PyTorch's layout).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Linear {
+    /// Input width (columns of `weight`).
     pub inputs: usize,
+    /// Output width (rows of `weight`).
     pub outputs: usize,
+    /// `<name>.weight` `[outputs, inputs]`, row-major.
     pub weight: Vec<f32>,
+    /// `<name>.bias` `[outputs]`.
     pub bias: Vec<f32>,
 }
 
 impl Linear {
+    /// An `inputs -> outputs` layer with every parameter zero.
     pub fn zeros(inputs: usize, outputs: usize) -> Self {
         Self {
             inputs,
@@ -32,11 +37,14 @@ impl Linear {
 /// LayerNorm over the last dimension with an affine `weight` (gamma) and `bias` (beta).
 #[derive(Debug, Clone, PartialEq)]
 pub struct LayerNorm {
+    /// `<name>.weight`, gamma `[width]`.
     pub weight: Vec<f32>,
+    /// `<name>.bias`, beta `[width]`.
     pub bias: Vec<f32>,
 }
 
 impl LayerNorm {
+    /// A LayerNorm of `width` channels with every parameter zero.
     pub fn zeros(width: usize) -> Self {
         Self {
             weight: vec![0.0; width],
@@ -49,12 +57,16 @@ impl LayerNorm {
 /// (its indices 0, 1, 3 in an `nn.Sequential`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mlp {
+    /// `<name>.0`, the `inputs -> hidden` Linear.
     pub first: Linear,
+    /// `<name>.1`, the LayerNorm over `hidden`.
     pub norm: LayerNorm,
+    /// `<name>.3`, the `hidden -> outputs` Linear.
     pub second: Linear,
 }
 
 impl Mlp {
+    /// An `inputs -> hidden -> outputs` MLP with every parameter zero.
     pub fn zeros(inputs: usize, hidden: usize, outputs: usize) -> Self {
         Self {
             first: Linear::zeros(inputs, hidden),
@@ -74,6 +86,7 @@ pub struct GruCell {
 }
 
 impl GruCell {
+    /// A GRU cell of `inputs` inputs and state width `width` (H), every parameter zero.
     pub fn zeros(inputs: usize, width: usize) -> Self {
         Self {
             input: Linear::zeros(inputs, 3 * width),

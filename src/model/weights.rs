@@ -24,21 +24,34 @@ pub struct SegmentBlock {
     pub turn_direction_embed: Vec<f32>,
     /// `traffic_control_embed` `[2, H]`.
     pub traffic_control_embed: Vec<f32>,
-    /// `lane_embed.aggr_embed.{0,2,3}`: LayerNorm -> ReLU -> Linear -> LayerNorm.
+    /// `lane_embed.aggr_embed.0`, the first LayerNorm of the aggregation `aggr_embed.{0,2,3}`:
+    /// LayerNorm -> ReLU -> Linear -> LayerNorm.
     pub aggr_norm_in: LayerNorm,
+    /// `lane_embed.aggr_embed.2`, the Linear of the aggregation.
     pub aggr_linear: Linear,
+    /// `lane_embed.aggr_embed.3`, the LayerNorm after it.
     pub aggr_norm_out: LayerNorm,
+    /// `norm1`: LayerNorm of the mode state before attention.
     pub norm1: LayerNorm,
+    /// `lin_q`: attention query from the normalised mode state.
     pub lin_q: Linear,
+    /// `lin_k`: attention keys from the neighbours' edge embeddings.
     pub lin_k: Linear,
+    /// `lin_v`: attention values from the neighbours' edge embeddings.
     pub lin_v: Linear,
+    /// `lin_self`: the normalised state's own term of the gated update.
     pub lin_self: Linear,
+    /// `lin_ih`: the update gate's term from the attention output.
     pub lin_ih: Linear,
+    /// `lin_hh`: the update gate's term from the normalised state.
     pub lin_hh: Linear,
+    /// `out_proj`: projects the gated update, added to the state.
     pub out_proj: Linear,
+    /// `norm2`: LayerNorm before the feed-forward block.
     pub norm2: LayerNorm,
-    /// `mlp.0` `[4H, H]` and `mlp.3` `[H, 4H]`.
+    /// `mlp.0` `[4H, H]`, the feed-forward's first Linear (then ReLU).
     pub ff_in: Linear,
+    /// `mlp.3` `[H, 4H]`, the feed-forward's second Linear.
     pub ff_out: Linear,
 }
 
@@ -75,6 +88,7 @@ impl SegmentBlock {
 /// Every parameter of the model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Weights {
+    /// The configuration (D, N, T, I and hyper-parameters) the parameters are shaped by.
     pub config: ModelConfig,
     /// `fc_encoder.0`: compresses the backbone embedding, `[H, D]`.
     pub fc_encoder: Linear,

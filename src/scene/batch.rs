@@ -15,6 +15,7 @@ use crate::tensor_file::TensorProblem;
 /// Lane centerline points of all scenes, in each scene's frame.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LanePoints {
+    /// Point positions (metres), each in its scene's frame.
     pub positions: Vec<[f32; 2]>,
     /// Next point minus this point.
     pub vectors: Vec<[f32; 2]>,
@@ -27,10 +28,12 @@ pub struct LanePoints {
 }
 
 impl LanePoints {
+    /// The number of lane points (L).
     pub fn len(&self) -> usize {
         self.positions.len()
     }
 
+    /// Whether there are no lane points.
     pub fn is_empty(&self) -> bool {
         self.positions.is_empty()
     }
@@ -53,12 +56,16 @@ impl LanePoints {
 /// The elements of one schema tensor as a batch holds them.
 #[derive(Debug, Clone, Copy)]
 pub enum Column<'a> {
+    /// A float tensor.
     F32(&'a [f32]),
+    /// A flag or category tensor.
     U8(&'a [u8]),
+    /// An offsets tensor (`lane_offsets`, `agent_offsets`).
     Offsets(&'a [usize]),
 }
 
 impl Column<'_> {
+    /// The number of elements.
     pub fn len(&self) -> usize {
         match self {
             Column::F32(v) => v.len(),
@@ -67,6 +74,7 @@ impl Column<'_> {
         }
     }
 
+    /// Whether there are no elements.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -91,6 +99,7 @@ pub struct SceneBatch {
     pub agent_origin: Vec<[f32; 2]>,
     /// `[A]` agent heading now (rad), scene frame.
     pub agent_heading: Vec<f32>,
+    /// Lane points of every scene, each in its scene's frame (see `lane_offsets`).
     pub lanes: LanePoints,
     /// `[S + 1]`: scene s owns lane points `lane_offsets[s]..lane_offsets[s + 1]`.
     pub lane_offsets: Vec<usize>,

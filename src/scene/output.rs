@@ -8,8 +8,11 @@ use crate::tensor_file::{FileError, TensorFile, TensorProblem, TensorSource, Ten
 /// Refined trajectories and the record of the adaptive decisions, for S scenes.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RefineOutput {
+    /// K, modes per agent.
     pub modes: usize,
+    /// T, future steps per mode.
     pub steps: usize,
+    /// N, refinement segments (anchors) per mode.
     pub segments: usize,
     /// I': the iteration budget of the run (the `--max-iterations` it ran with).
     pub max_iterations: usize,
@@ -92,6 +95,8 @@ impl RefineOutput {
         self.edges.iter().map(|&e| e as u64).sum()
     }
 
+    /// The output's tensors (`traj`, `scale`, `pi`, `scores`, `iterations`, `edges`), ready to
+    /// write.
     pub fn to_writer(&self) -> TensorWriter {
         let (s, k, t, n, i) = (
             self.scenes(),

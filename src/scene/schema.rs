@@ -15,9 +15,11 @@ use crate::tensor_file::TensorProblem;
 /// How a tensor's elements are stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Dtype {
+    /// 32-bit floats.
     F32,
     /// Offsets: I64 is written; I32 is read too.
     I64,
+    /// Unsigned bytes (flags and categories).
     U8,
 }
 
@@ -37,11 +39,17 @@ pub enum Per {
 pub enum Dim {
     /// S + 1.
     ScenesPlusOne,
+    /// A, agents of all scenes together.
     Agents,
+    /// K, modes per agent.
     Modes,
+    /// T, future steps.
     Steps,
+    /// D, embedding width.
     Embed,
+    /// H, history steps.
     History,
+    /// L, lane points of all scenes together.
     LanePoints,
     /// A literal size (2 for coordinates).
     Fixed(usize),
@@ -67,11 +75,17 @@ pub enum Values {
 /// One tensor of the scene-batch layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct TensorSpec {
+    /// The tensor's name in files and arrays.
     pub name: &'static str,
+    /// How its elements are stored.
     pub dtype: Dtype,
+    /// Its shape rule, one `Dim` per dimension.
     pub shape: &'static [Dim],
+    /// What its first dimension counts.
     pub per: Per,
+    /// Whether every scene batch must have it.
     pub required: bool,
+    /// What its values must satisfy.
     pub values: Values,
     /// One line for the format table.
     pub doc: &'static str,
@@ -81,20 +95,35 @@ use Dim::{Agents as A, Embed as D, History as H, LanePoints as L, Modes as K, St
 const TWO: Dim = Dim::Fixed(2);
 const S1: Dim = Dim::ScenesPlusOne;
 
+/// The `traj` tensor's name: `[A, K, T, 2]` proposals, agent frame.
 pub const TRAJ: &str = "traj";
+/// The `embed` tensor's name: `[A, K, D]` backbone embeddings.
 pub const EMBED: &str = "embed";
+/// The `agent_origin` tensor's name: `[A, 2]` agent position now, scene frame.
 pub const AGENT_ORIGIN: &str = "agent_origin";
+/// The `agent_heading` tensor's name: `[A]` agent heading now (rad), scene frame.
 pub const AGENT_HEADING: &str = "agent_heading";
+/// The `prob` tensor's name: `[A, K]` backbone mode probabilities.
 pub const PROB: &str = "prob";
+/// The `gt` tensor's name: `[A, T, 2]` ground-truth future, agent frame.
 pub const GT: &str = "gt";
+/// The `gt_valid` tensor's name: `[A, T]` 1 where `gt` is observed.
 pub const GT_VALID: &str = "gt_valid";
+/// The `history` tensor's name: `[A, H, 2]` observed past, agent frame.
 pub const HISTORY: &str = "history";
+/// The `lane_positions` tensor's name: `[L, 2]` lane points, scene frame.
 pub const LANE_POSITIONS: &str = "lane_positions";
+/// The `lane_vectors` tensor's name: `[L, 2]` next point minus this point.
 pub const LANE_VECTORS: &str = "lane_vectors";
+/// The `lane_is_intersection` tensor's name: `[L]` 0 or 1.
 pub const LANE_IS_INTERSECTION: &str = "lane_is_intersection";
+/// The `lane_turn_direction` tensor's name: `[L]` 0 none, 1 left, 2 right.
 pub const LANE_TURN_DIRECTION: &str = "lane_turn_direction";
+/// The `lane_traffic_control` tensor's name: `[L]` 0 or 1.
 pub const LANE_TRAFFIC_CONTROL: &str = "lane_traffic_control";
+/// The `lane_offsets` tensor's name: `[S + 1]` each scene's lane points.
 pub const LANE_OFFSETS: &str = "lane_offsets";
+/// The `agent_offsets` tensor's name: `[S + 1]` each scene's agents.
 pub const AGENT_OFFSETS: &str = "agent_offsets";
 
 const fn spec(
@@ -265,13 +294,19 @@ pub fn spec_of(name: &str) -> Option<&'static TensorSpec> {
 /// The sizes a batch's tensors agree on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Sizes {
+    /// S, scenes.
     pub scenes: usize,
+    /// A, agents of all scenes together.
     pub agents: usize,
+    /// K, modes per agent.
     pub modes: usize,
+    /// T, future steps.
     pub steps: usize,
+    /// D, embedding width.
     pub embed: usize,
     /// H, when the batch has a history.
     pub history: Option<usize>,
+    /// L, lane points of all scenes together.
     pub lane_points: usize,
 }
 

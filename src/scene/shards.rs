@@ -20,6 +20,7 @@ pub fn shard_name(i: usize) -> String {
 /// A shard folder's index: its shards in order, and what was skipped making them.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ShardIndex {
+    /// The shards, in order.
     pub shards: Vec<ShardEntry>,
     /// Scenes over every shard.
     pub scenes: usize,
@@ -28,10 +29,12 @@ pub struct ShardIndex {
     pub skipped: Vec<String>,
 }
 
+/// One shard of a shard index.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ShardEntry {
     /// File name within the folder.
     pub file: String,
+    /// The scenes the shard holds.
     pub scenes: usize,
 }
 

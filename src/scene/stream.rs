@@ -104,6 +104,7 @@ impl SceneFile {
         })
     }
 
+    /// S, the scenes in the file.
     pub fn scenes(&self) -> usize {
         self.sizes.scenes
     }
@@ -128,6 +129,7 @@ impl SceneFile {
         self.sizes.steps
     }
 
+    /// The file name used in error messages.
     pub fn label(&self) -> &str {
         self.index.label()
     }
@@ -213,6 +215,7 @@ pub struct OutputFile {
 }
 
 impl OutputFile {
+    /// Opens the output file at `path`, reading and checking its header only.
     pub fn open(path: &Path) -> Result<Self, FileError> {
         let index = TensorIndex::open(path)?;
         let scenes = index
@@ -222,6 +225,7 @@ impl OutputFile {
         Ok(Self { index, scenes })
     }
 
+    /// The rows the file holds (the first dimension of `iterations`).
     pub fn scenes(&self) -> usize {
         self.scenes
     }

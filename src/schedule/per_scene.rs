@@ -14,9 +14,13 @@ use crate::scene::{RefineOutput, SceneBatch};
 /// What a scene's state holds at the end: its current trajectories, scales and logits, and the
 /// lane points its anchors retrieved.
 pub trait SceneOutput {
+    /// `[K, T, 2]` current trajectories, agent frame.
     fn traj(&self) -> &[f32];
+    /// `[K, T, 2]` Laplace scales of the last iteration run (NaN before any).
     fn scale(&self) -> &[f32];
+    /// `[K]` current mode logits.
     fn pi(&self) -> &[f32];
+    /// `[I', N, K]` lane points retrieved per anchor (the scene's rows of `RefineOutput::edges`).
     fn edges(&self) -> &[i32];
 }
 
@@ -122,6 +126,7 @@ pub trait SceneKernel: Send {
 
     /// One line naming the path (`Backend::describe`).
     fn describe(&self) -> String;
+    /// A fresh working memory for one worker.
     fn scratch(&self) -> Self::Scratch;
     /// Prepares what every agent of `batch` shares (per-scene data such as lane indices).
     fn prepare(&self, batch: &SceneBatch) -> Self::Shared;
@@ -153,6 +158,7 @@ pub struct PerSceneBackend<K: SceneKernel> {
 }
 
 impl<K: SceneKernel> PerSceneBackend<K> {
+    /// A backend running `kernel`, with no batch started.
     pub fn from_kernel(kernel: K) -> Self {
         Self {
             kernel,
@@ -161,6 +167,7 @@ impl<K: SceneKernel> PerSceneBackend<K> {
         }
     }
 
+    /// The kernel this backend runs.
     pub fn kernel(&self) -> &K {
         &self.kernel
     }

@@ -10,8 +10,11 @@ use crate::error::{Error, ParseError, Result};
 /// How a scene's K per-mode quality scores are reduced to one decision score.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ScoreReduce {
+    /// The mean of the mode scores.
     Mean,
+    /// The highest mode score (the default, `DEFAULT_REDUCE`).
     Max,
+    /// The lowest mode score.
     Min,
     /// The score of the most probable mode (ties: the lowest mode index).
     Top,
@@ -34,6 +37,7 @@ impl Default for ScoreReduce {
 }
 
 impl ScoreReduce {
+    /// Every reduction (what `FromStr` accepts, by `name`).
     pub const ALL: [ScoreReduce; 5] = [Self::Mean, Self::Max, Self::Min, Self::Top, Self::Weighted];
 
     /// Reduces `scores` (K) with the mode probabilities `probabilities` (K, summing to 1; only
@@ -69,6 +73,7 @@ impl ScoreReduce {
         }
     }
 
+    /// The reduction's name, as `FromStr` parses it (`mean`, `max`, ...).
     pub fn name(self) -> &'static str {
         match self {
             Self::Mean => "mean",
@@ -127,6 +132,7 @@ impl Default for BudgetSplit {
 }
 
 impl BudgetSplit {
+    /// Every budget split (what `FromStr` accepts, by `name`).
     pub const ALL: [BudgetSplit; 3] = [Self::Paced, Self::Even, Self::Greedy];
 
     /// The divisor of the remaining budget with `rounds_left` rounds left (this one included)
@@ -140,6 +146,7 @@ impl BudgetSplit {
         d.max(1)
     }
 
+    /// The split's name, as `FromStr` parses it (`paced`, `even`, `greedy`).
     pub fn name(self) -> &'static str {
         match self {
             Self::Paced => "paced",
@@ -208,7 +215,7 @@ impl StopRule {
     pub fn check(self) -> Result<()> {
         match self {
             Self::Plateau(m) if !(m.is_finite() && m >= 0.0) => Err(Error::Input(format!(
-                "--stop-rule plateau:{m}: the margin must be a finite score difference, at least 0"
+                "the stop rule plateau:{m}: the margin must be a finite score difference, at least 0"
             ))),
             _ => Ok(()),
         }
@@ -255,6 +262,7 @@ pub struct Policy {
     /// Run every iteration on every scene, ignoring the scores (the official behaviour); a
     /// budget still applies.
     pub fixed: bool,
+    /// How the K mode scores are reduced to the one score `threshold` is compared with.
     pub reduce: ScoreReduce,
     /// At most this many iterations per scene on average over a batch (`None`: no budget).
     pub budget: Option<f32>,
@@ -433,7 +441,8 @@ mod tests {
             stop: StopRule::Plateau(-1.0),
             ..Policy::default_adaptive(5)
         };
-        assert!(bad.check().unwrap_err().to_string().contains("--stop-rule"));
+        let e = bad.check().unwrap_err().to_string();
+        assert!(e.contains("stop rule plateau:-1") && !e.contains("--"), "{e}");
         let fixed = Policy {
             stop: StopRule::Plateau(0.5),
             ..Policy::fixed(5)

@@ -5,7 +5,6 @@
 //!
 //! Reference values were read independently with pandas / pyarrow (tests/data/README.md).
 
-use crate::common;
 use crate::common::{refine_on_cpu, scratch, smartrefine};
 
 use std::path::{Path, PathBuf};

@@ -4,8 +4,7 @@
 //!
 //! Reference values were read with pandas (`object_category >= 2` rows at `timestep == 49`).
 
-mod common;
-use common::{refine_on_cpu, scratch, smartrefine};
+use crate::common::{refine_on_cpu, scratch, smartrefine};
 
 use std::path::{Path, PathBuf};
 

@@ -7,7 +7,6 @@
 //! The rule is checked against the per-scene states of fixed runs on the same path: a scene's
 //! scores and logits after i iterations do not depend on the schedule or the batch around it.
 
-use crate::common;
 use crate::gpu_common;
 
 use std::sync::Arc;

@@ -3,7 +3,7 @@
 //! the official fixtures the two files give bit-identical trajectories, scales and logits after
 //! every fixed number of iterations, and different scores.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

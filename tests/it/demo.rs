@@ -2,7 +2,6 @@
 //! `refine` take as it is, and `demo` prints its tables and writes every picture; the demo's
 //! Fig. 4 points for capped adaptive runs equal real capped runs.
 
-use crate::common;
 use crate::common::{refine_on_cpu, scratch, smartrefine};
 
 use std::path::PathBuf;

@@ -8,8 +8,10 @@ mod common;
 mod gpu_common;
 
 mod av2;
+mod av2_agents;
 mod backbone;
 mod budget;
+mod calibrated_weights;
 mod cli_errors;
 mod cpu_adaptive;
 mod cpu_parity;
@@ -18,6 +20,7 @@ mod docs;
 mod fused_parity;
 mod multi_agent;
 mod shipped_weights;
+mod stop_rule;
 mod streaming;
 mod synth;
 mod trained_weights;

@@ -3,13 +3,12 @@
 //! GPU where an adapter exists) the counts the rule gives from the per-state scores of a fixed
 //! run. The scheduler is device-independent; the real runs check that each path feeds it.
 
-mod common;
-mod gpu_common;
+use crate::gpu_common;
 
 use std::path::Path;
 use std::sync::Arc;
 
-use common::*;
+use crate::common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::fused::FusedCpuBackend;
 use smartrefine::metrics::{probabilities, softmax};
@@ -53,11 +52,16 @@ impl Backend for Scripted {
 }
 
 fn scripted_counts(script: &[Vec<f32>], stop: StopRule) -> Vec<i32> {
-    let (k, t) = (2, 3);
-    let mut batch = SceneBatch::empty(k, t, 1);
-    batch.agent_heading = vec![0.0; script.len()];
-    batch.traj = vec![0.0; script.len() * k * t * 2];
     let config = weights("argo1").config.clone();
+    // A valid batch of the weights' sizes (the scheduler checks it), whose numbers the scripted
+    // backend ignores.
+    let (n, k, t, d) = (script.len(), 2, config.future_steps, config.embed_dim);
+    let mut batch = SceneBatch::empty(k, t, d);
+    batch.agent_heading = vec![0.0; n];
+    batch.agent_origin = vec![[0.0; 2]; n];
+    batch.traj = vec![0.0; n * k * t * 2];
+    batch.embed = vec![0.0; n * k * d];
+    batch.lane_offsets = vec![0; n + 1];
     assert_eq!(config.iterations, 5);
     let policy = Policy {
         stop,
@@ -112,7 +116,7 @@ fn a_bad_margin_is_an_error_naming_the_option() {
     };
     let e = refine(&mut CpuBackend::new(w.clone()), &w.config, &batch, &policy).unwrap_err();
     assert!(
-        matches!(e, Error::Input(_)) && e.to_string().contains("--stop-rule"),
+        matches!(e, Error::Input(_)) && e.to_string().contains("stop rule plateau:NaN"),
         "{e}"
     );
 }

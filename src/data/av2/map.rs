@@ -29,27 +29,36 @@ pub const TURN_THRESHOLD_DEGREES: f64 = 45.0;
 /// One lane segment, world frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LaneSegment {
+    /// The lane segment's id in the map.
     pub id: i64,
     /// VEHICLE, BIKE or BUS.
     pub lane_type: String,
+    /// Whether the segment lies inside an intersection.
     pub is_intersection: bool,
     /// In driving order, at least two points.
     pub centerline: Vec<[f64; 2]>,
+    /// The left lane boundary, world frame, metres.
     pub left_boundary: Vec<[f64; 2]>,
+    /// The right lane boundary, world frame, metres.
     pub right_boundary: Vec<[f64; 2]>,
     /// Ids; some name segments outside this map.
     pub predecessors: Vec<i64>,
+    /// Ids of the segments that follow this one; some name segments outside this map.
     pub successors: Vec<i64>,
     /// The segments beside it (either direction), and the painted marks between.
     pub left_neighbor: Option<i64>,
+    /// Id of the segment on the right, if any.
     pub right_neighbor: Option<i64>,
+    /// Painted mark type of the left boundary (`left_lane_mark_type`, e.g. NONE).
     pub left_mark: String,
+    /// Painted mark type of the right boundary (`right_lane_mark_type`, e.g. NONE).
     pub right_mark: String,
 }
 
 /// A scenario's map, world frame; lane segments sorted by id.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Av2Map {
+    /// The lane segments, sorted by id.
     pub lanes: Vec<LaneSegment>,
     /// Closed outlines.
     pub drivable_areas: Vec<Vec<[f64; 2]>>,

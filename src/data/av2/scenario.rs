@@ -23,17 +23,20 @@ pub const FOCAL_CATEGORY: i64 = 3;
 /// One observation of a track.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObjectState {
+    /// The `timestep` column: step index at 10 Hz (0..=109 in an AV2 scenario).
     pub timestep: usize,
     /// World (city) frame, metres.
     pub position: [f64; 2],
     /// Radians, world frame.
     pub heading: f64,
+    /// The `observed` column (true when the file has no such column).
     pub observed: bool,
 }
 
 /// One track of the scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Track {
+    /// The `track_id`.
     pub id: String,
     /// vehicle, pedestrian, cyclist, ...
     pub object_type: String,
@@ -56,9 +59,11 @@ impl Track {
 /// A scenario's tracks and what it says about itself.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
+    /// The `scenario_id` column.
     pub scenario_id: String,
     /// From the `focal_track_id` column when the file has one.
     pub focal_track_id: Option<String>,
+    /// The `city` column (empty when the file has none).
     pub city: String,
     /// In order of first appearance in the file.
     pub tracks: Vec<Track>,

@@ -26,16 +26,20 @@ use crate::scene::{LanePoints, SceneIdentity};
 /// The focal agent's past and future and the lanes around it, ready for the backbone.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FocalScene {
+    /// Which scenario this is, and its scene frame in the world.
     pub identity: SceneIdentity,
+    /// The focal track's `object_type` (vehicle, pedestrian, ...).
     pub object_type: String,
     /// Agent heading at step 49 (world = scene frame), as stored.
     pub heading: f32,
     /// `[HISTORY_STEPS]` agent frame, steps 0..=49; the last is the origin.
     pub history: Vec<[f64; 2]>,
+    /// `[HISTORY_STEPS]`: whether the track has a row at each history step (others are filled).
     pub history_valid: Vec<bool>,
     /// `[FUTURE_STEPS]` agent frame, steps 50..=109 (0 where not valid); None without any
     /// future row.
     pub future: Option<Vec<[f64; 2]>>,
+    /// `[FUTURE_STEPS]`: whether the track has a row at each future step.
     pub future_valid: Vec<bool>,
     /// Lane points within `LANE_RADIUS` of the agent, scene frame.
     pub lanes: LanePoints,

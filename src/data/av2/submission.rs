@@ -60,6 +60,7 @@ message schema {
 /// What a submission holds.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Submission {
+    /// Scenarios in the file.
     pub scenarios: usize,
     /// One per mode per scenario.
     pub rows: usize,
@@ -118,12 +119,14 @@ pub fn submission(batch: &SceneBatch, traj: &[f32], probabilities: &[f64]) -> Re
 pub struct SubmissionWriter<W: std::io::Write + Send> {
     writer: SerializedFileWriter<W>,
     seen: std::collections::HashSet<String>,
-    /// Scenarios and rows written so far.
+    /// Scenarios written so far.
     pub scenarios: usize,
+    /// Rows written so far, one per (scenario, track, mode).
     pub rows: usize,
 }
 
 impl<W: std::io::Write + Send> SubmissionWriter<W> {
+    /// A writer into `sink`, with the submission schema and Snappy compression.
     pub fn new(sink: W) -> Result<Self> {
         let schema = Arc::new(parse_message_type(SCHEMA).map_err(encoding)?);
         let properties = Arc::new(

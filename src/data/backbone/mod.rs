@@ -66,12 +66,15 @@ impl SynthConfig {
 /// Which built-in backbone proposes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Backbone {
+    /// Follows the lane graph (`lanes.rs`); the default.
     #[default]
     Lanes,
+    /// Kinematic hypotheses that never look at the map (`kinematic.rs`).
     Kinematic,
 }
 
 impl Backbone {
+    /// The name it is given on the command line (`lanes`, `kinematic`).
     pub fn name(self) -> &'static str {
         match self {
             Self::Lanes => "lanes",

@@ -8,11 +8,15 @@ use crate::data::common::DT;
 /// What the history says about the agent now (agent frame, SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Kinematics {
+    /// Speed now, m/s.
     pub speed: f64,
     /// Direction of motion (rad, 0 along the agent's heading).
     pub direction: f64,
+    /// Acceleration along the direction of motion, m/s^2.
     pub accel_long: f64,
+    /// Acceleration across the direction of motion (left positive), m/s^2.
     pub accel_lat: f64,
+    /// Yaw rate `accel_lat / speed`, rad/s, clamped to [-1, 1]; 0 below 1 m/s.
     pub yaw_rate: f64,
 }
 

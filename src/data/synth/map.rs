@@ -20,13 +20,18 @@ use crate::rng::StableRng;
 /// What kind of place the map is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MapKind {
+    /// A straight road.
     StraightRoad,
+    /// A curved road.
     CurvedRoad,
+    /// A four-way intersection.
     FourWay,
+    /// A T intersection.
     TJunction,
 }
 
 impl MapKind {
+    /// The kind in words, for captions (e.g. "four-way intersection").
     pub fn name(self) -> &'static str {
         match self {
             Self::StraightRoad => "straight road",
@@ -44,21 +49,30 @@ pub struct Lane {
     pub points: Vec<DVec2>,
     /// The same centerline sampled densely (about 0.5 m), which vehicles follow.
     pub dense: Vec<DVec2>,
+    /// Indices into `Map::lanes` of the segments that follow this one.
     pub successors: Vec<usize>,
+    /// Indices into `Map::lanes` of the segments this one follows.
     pub predecessors: Vec<usize>,
-    /// Neighbouring segment in the same direction, to the left and to the right.
+    /// Neighbouring segment in the same direction, to the left.
     pub left: Option<usize>,
+    /// Neighbouring segment in the same direction, to the right.
     pub right: Option<usize>,
+    /// Whether the segment is a connector inside an intersection.
     pub is_intersection: bool,
+    /// Which way the segment turns (straight outside intersections).
     pub turn: Turn,
+    /// The segment ends a controlled approach or is a connector out of one.
     pub traffic_control: bool,
 }
 
 /// Where a lane goes after an intersection: the connector and the outgoing lane's segments.
 #[derive(Debug, Clone)]
 pub struct Exit {
+    /// Which way the connector turns.
     pub turn: Turn,
+    /// The connector segment through the intersection (index into `Map::lanes`).
     pub connector: usize,
+    /// The outgoing lane's segments in driving order (indices into `Map::lanes`).
     pub outgoing: Vec<usize>,
 }
 
@@ -66,19 +80,26 @@ pub struct Exit {
 /// into `Map::chains`) and, at an intersection approach, the stop line and the exits.
 #[derive(Debug, Clone)]
 pub struct Chain {
+    /// The lane's segments in driving order (indices into `Map::lanes`).
     pub segments: Vec<usize>,
+    /// The neighbouring whole lane in the same direction on the left.
     pub left: Option<usize>,
+    /// The neighbouring whole lane in the same direction on the right.
     pub right: Option<usize>,
     /// The lane ends at an intersection (and continues through `exits`).
     pub approach: bool,
     /// The approach ends at a traffic control (stop sign or signal).
     pub controlled: bool,
+    /// Where the lane can go through the intersection (empty unless `approach`).
     pub exits: Vec<Exit>,
 }
 
+/// A procedural map, map frame (metres).
 #[derive(Debug, Clone)]
 pub struct Map {
+    /// What kind of place the map is.
     pub kind: MapKind,
+    /// Every lane segment; the links in `Lane`, `Exit` and `Chain` index this list.
     pub lanes: Vec<Lane>,
     /// Every whole lane: on a road both directions, at an intersection the approaches and the
     /// outgoing lanes.

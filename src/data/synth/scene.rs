@@ -40,7 +40,9 @@ pub struct Behaviour {
 /// A generated scene, before the backbone.
 #[derive(Debug, Clone)]
 pub struct SynthScene {
+    /// What kind of map the scene is on.
     pub kind: MapKind,
+    /// What the agent does in the future.
     pub behaviour: Behaviour,
     /// `[H]` positions in the agent frame; the last is the origin.
     pub history: Vec<[f64; 2]>,
@@ -48,6 +50,7 @@ pub struct SynthScene {
     pub future: Vec<[f64; 2]>,
     /// Agent position and heading now, scene frame.
     pub origin: [f64; 2],
+    /// The agent's heading now (rad, scene frame).
     pub heading: f64,
     /// Lane points within `LANE_RADIUS` of the agent, scene frame.
     pub lanes: LanePoints,

@@ -12,8 +12,11 @@ use crate::scene::SceneBatch;
 
 /// A synthetic scene batch with what each scene is about.
 pub struct SynthSet {
+    /// The horizon preset the scenes were generated with.
     pub config: SynthConfig,
+    /// The scene batch, scene s being `scenes[s]`.
     pub batch: SceneBatch,
+    /// The generated scenes, in batch order.
     pub scenes: Vec<SynthScene>,
 }
 
@@ -75,8 +78,11 @@ pub fn scene_batch(config: SynthConfig, scenes: &[SynthScene], backbone: Backbon
 
 /// A synthetic batch of scenes with several agents each, with what each scene is about.
 pub struct TrafficSet {
+    /// The horizon preset the scenes were generated with.
     pub config: SynthConfig,
+    /// The multi-agent batch (`agent_offsets`), scene s being `scenes[s]`.
     pub batch: SceneBatch,
+    /// The generated scenes, in batch order.
     pub scenes: Vec<TrafficScene>,
 }
 

@@ -28,6 +28,7 @@ use crate::scene::LanePoints;
 /// One agent of a traffic scene, as the one-agent scene's agent.
 #[derive(Debug, Clone)]
 pub struct TrafficAgent {
+    /// What the agent does in the future.
     pub behaviour: Behaviour,
     /// `[H]` positions in the agent frame; the last is the origin.
     pub history: Vec<[f64; 2]>,
@@ -35,19 +36,23 @@ pub struct TrafficAgent {
     pub future: Vec<[f64; 2]>,
     /// Position and heading now, scene frame.
     pub origin: [f64; 2],
+    /// Heading now (rad, scene frame).
     pub heading: f64,
     /// The map's lane graph, this agent's frame.
     pub graph: LaneGraph,
     /// Every step's position in the scene frame (history then future), and what the traffic
     /// demanded of the driver there.
     pub track: Vec<[f64; 2]>,
+    /// What happened to the driver at each step, in `track`'s order.
     pub log: Vec<StepLog>,
 }
 
 /// A generated scene with several agents, before the backbone.
 #[derive(Debug, Clone)]
 pub struct TrafficScene {
+    /// What kind of map the scene is on.
     pub kind: MapKind,
+    /// The agents placed (at least one, at most the count asked for).
     pub agents: Vec<TrafficAgent>,
     /// Lane points within `LANE_RADIUS` of any agent now, scene frame.
     pub lanes: LanePoints,
@@ -56,7 +61,9 @@ pub struct TrafficScene {
 /// How many agents a scene has: a fixed count or a range drawn per scene.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct AgentCount {
+    /// The fewest agents (at least 1).
     pub min: usize,
+    /// The most agents, inclusive.
     pub max: usize,
 }
 
