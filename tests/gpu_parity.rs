@@ -8,7 +8,7 @@ mod gpu_common;
 use common::*;
 use gpu_common::*;
 use smartrefine::cpu::CpuBackend;
-use smartrefine::schedule::{Policy, ScoreReduce, refine};
+use smartrefine::schedule::{Policy, ScoreReduce, StopRule, refine};
 
 #[test]
 fn fixtures_fixed_iterations_match_the_cpu_and_the_official_outputs() {
@@ -78,8 +78,11 @@ fn fixtures_adaptive_schedules_match_the_cpu_and_count_dispatched_units() {
                 row.iter().sum::<f32>() / k as f32
             })
             .collect();
+        // The paper's stop rule: on these untrained fixture weights the scores barely move, so
+        // the default plateau rule would stop every scene after one iteration.
         let policy = Policy {
             reduce: ScoreReduce::Mean,
+            stop: StopRule::Fall,
             ..Policy::adaptive(threshold_between_scores(&q0), i)
         };
         let before = gpu.stats();
