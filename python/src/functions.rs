@@ -13,7 +13,7 @@ use smartrefine::data::av2::{
 use smartrefine::data::backbone::Backbone;
 use smartrefine::data::synth::SynthConfig;
 use smartrefine::data::synthetic_set_with;
-use smartrefine::metrics::{evaluate as score, truth_smoothness};
+use smartrefine::metrics::{JointSum, evaluate as score, truth_smoothness};
 use smartrefine::scene::{RefineOutput, SceneBatch, read_batch, write_batch};
 use smartrefine::tensor_file::write_atomic;
 use smartrefine::{Error, engine};
@@ -181,23 +181,33 @@ pub fn evaluate<'py>(
             "scenes: has no `gt` tensor, so there is nothing to score against",
         ));
     }
-    let (metrics, truth) = py.detach(|| {
+    let (metrics, truth, joint) = py.detach(|| {
         guarded(|| {
-            let metrics = match &out {
-                None => score(&batch, &batch.traj, None)?,
-                Some(out) => score(&batch, &out.traj, Some(&out.pi))?,
+            let (traj, pi) = match &out {
+                None => (&batch.traj, None),
+                Some(out) => (&out.traj, Some(out.pi.as_slice())),
             };
-            Ok((metrics, truth_smoothness(&batch)))
+            let metrics = score(&batch, traj, pi)?;
+            let mut joint = JointSum::default();
+            joint.add_batch(&batch, traj, pi)?;
+            Ok((metrics, truth_smoothness(&batch), joint.metrics()))
         })
     })?;
+    // The keys `smartrefine eval --json` prints: per agent, then the joint metrics.
     let dict = PyDict::new(py);
-    dict.set_item("scenes", metrics.scenes)?;
+    dict.set_item("scenes", joint.scenes)?;
+    dict.set_item("agents", metrics.scenes)?;
     dict.set_item("minADE", metrics.min_ade)?;
     dict.set_item("minFDE", metrics.min_fde)?;
     dict.set_item("MR", metrics.miss_rate)?;
     dict.set_item("brier_minFDE", metrics.brier_min_fde)?;
     dict.set_item("smoothness", metrics.smoothness)?;
     dict.set_item("smoothness_gt", truth)?;
+    dict.set_item("avgMinFDE", joint.avg_min_fde)?;
+    dict.set_item("avgMinADE", joint.avg_min_ade)?;
+    dict.set_item("actorMR", joint.actor_miss_rate)?;
+    dict.set_item("avgBrierMinFDE", joint.avg_brier_min_fde)?;
+    dict.set_item("actor_collision_rate", joint.actor_collision_rate)?;
     Ok(dict)
 }
 

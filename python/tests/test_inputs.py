@@ -173,7 +173,7 @@ def test_writers_write_nothing_on_bad_input(scenes, reference, tmp_path):
         sr.write_submission(bad, None, tmp_path / "sub.parquet")
     with pytest.raises(ValueError, match="no scene identities"):
         sr.write_submission(scenes, reference, tmp_path / "sub.parquet")
-    with pytest.raises(ValueError, match=r"outputs: holds S = 8, K = 6, T = 30, but the scene batch has S = 2"):
+    with pytest.raises(ValueError, match=r"outputs: holds A = 8 agents, K = 6, T = 30, but the scene batch has A = 2"):
         sr.write_submission(av2, reference, tmp_path / "sub.parquet")
     assert list(tmp_path.iterdir()) == []
 
