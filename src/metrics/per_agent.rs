@@ -25,8 +25,8 @@ pub struct Metrics {
     pub miss_rate: f64,
     /// brier-minFDE: minFDE + (1 - p_best)^2.
     pub brier_min_fde: f64,
-    /// Mean |p[t+1] - 2 p[t] + p[t-1]| (metres) over the evaluated scenes, every mode and steps
-    /// t = 0..T-2, with p[-1] = (0, 0), the agent now (see `smoothness`).
+    /// Mean `|p[t+1] - 2 p[t] + p[t-1]|` (metres) over the evaluated scenes, every mode and steps
+    /// t = 0..T-2, with `p[-1] = (0, 0)`, the agent now (see `smoothness`).
     pub smoothness: f64,
 }
 
