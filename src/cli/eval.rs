@@ -100,7 +100,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
             println!("avgMinADE     {:.4} m", j.avg_min_ade);
             println!("actorMR       {:.4}", j.actor_miss_rate);
             println!("avgBrierMinFDE {:.4}", j.avg_brier_min_fde);
-            println!("collisions    {:.4} of agents (within 1 m of another in the best world)", j.actor_collision_rate);
+            println!(
+                "collisions    {:.4} of agents (within 1 m of another in the best world)",
+                j.actor_collision_rate
+            );
         }
     }
     Ok(())

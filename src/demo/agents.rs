@@ -79,8 +79,14 @@ pub fn run_agents(options: &AgentsDemoOptions) -> Result<AgentsReport> {
     let mut engine = Engine::new(weights, options.device)?;
     let mut rows = vec![score("backbone", batch, &batch.traj, None, 0.0, None)?];
     let runs = [
-        (format!("SmartRefine, fixed {iterations}"), Policy::fixed(iterations)),
-        ("SmartRefine, adaptive (default)".to_string(), Policy::default_adaptive(iterations)),
+        (
+            format!("SmartRefine, fixed {iterations}"),
+            Policy::fixed(iterations),
+        ),
+        (
+            "SmartRefine, adaptive (default)".to_string(),
+            Policy::default_adaptive(iterations),
+        ),
         (
             "SmartRefine, budget 2 per agent".to_string(),
             Policy::default_adaptive(iterations).with_budget(2.0),
@@ -91,10 +97,17 @@ pub fn run_agents(options: &AgentsDemoOptions) -> Result<AgentsReport> {
         let started = Instant::now();
         let out = engine.refine(batch, policy)?;
         let seconds = started.elapsed().as_secs_f64();
-        let mean = out.iterations.iter().map(|&i| f64::from(i)).sum::<f64>()
-            / out.agents().max(1) as f64;
+        let mean =
+            out.iterations.iter().map(|&i| f64::from(i)).sum::<f64>() / out.agents().max(1) as f64;
         let rate = out.agents() as f64 / seconds.max(1e-9);
-        rows.push(score(name, batch, &out.traj, Some(&out.pi), mean, Some(rate))?);
+        rows.push(score(
+            name,
+            batch,
+            &out.traj,
+            Some(&out.pi),
+            mean,
+            Some(rate),
+        )?);
         if i == 1 {
             adaptive = Some(out);
         }
@@ -147,8 +160,16 @@ fn score(
 /// The table of `report`, per-agent metrics then joint ones.
 pub fn render_agents_table(report: &AgentsReport, style: TableStyle) -> String {
     let header = [
-        "run", "minADE", "minFDE", "MR", "avgMinADE", "avgMinFDE", "actorMR", "collisions",
-        "iter/agent", "agents/s",
+        "run",
+        "minADE",
+        "minFDE",
+        "MR",
+        "avgMinADE",
+        "avgMinFDE",
+        "actorMR",
+        "collisions",
+        "iter/agent",
+        "agents/s",
     ];
     let cells: Vec<Vec<String>> = report
         .rows
@@ -226,8 +247,12 @@ pub fn draw_world(path: &Path, batch: &SceneBatch, out: &RefineOutput, s: usize)
         None
     };
 
-    let mut tracks: Vec<(usize, Vec<(f64, f64)>, Vec<(f64, f64)>, Vec<Vec<(f64, f64)>>)> =
-        Vec::new();
+    let mut tracks: Vec<(
+        usize,
+        Vec<(f64, f64)>,
+        Vec<(f64, f64)>,
+        Vec<Vec<(f64, f64)>>,
+    )> = Vec::new();
     for (i, a) in agents.clone().enumerate() {
         let history = batch
             .history
@@ -257,7 +282,12 @@ pub fn draw_world(path: &Path, batch: &SceneBatch, out: &RefineOutput, s: usize)
     }
     let span = (x1 - x0).max(y1 - y0).max(30.0) + 12.0;
     let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-    let (x0, x1, y0, y1) = (cx - span / 2.0, cx + span / 2.0, cy - span / 2.0, cy + span / 2.0);
+    let (x0, x1, y0, y1) = (
+        cx - span / 2.0,
+        cx + span / 2.0,
+        cy - span / 2.0,
+        cy + span / 2.0,
+    );
 
     let root = SVGBackend::new(path, (820, 860)).into_drawing_area();
     root.fill(&WHITE).map_err(fail)?;
@@ -272,14 +302,14 @@ pub fn draw_world(path: &Path, batch: &SceneBatch, out: &RefineOutput, s: usize)
         .x_label_area_size(34)
         .y_label_area_size(44)
         .build_cartesian_2d(x0..x1, y0..y1)
-.map_err(fail)?;
+        .map_err(fail)?;
     chart
         .configure_mesh()
         .light_line_style(WHITE)
         .x_desc("x, scene frame (m)")
         .y_desc("y (m)")
         .draw()
-.map_err(fail)?;
+        .map_err(fail)?;
     let lane = RGBColor(200, 200, 200);
     for j in batch.lane_range(s) {
         let [px, py] = batch.lanes.positions[j].map(f64::from);
@@ -305,7 +335,10 @@ pub fn draw_world(path: &Path, batch: &SceneBatch, out: &RefineOutput, s: usize)
             };
             let start = history.last().copied();
             chart
-                .draw_series(LineSeries::new(start.into_iter().chain(mode.iter().copied()), style))
+                .draw_series(LineSeries::new(
+                    start.into_iter().chain(mode.iter().copied()),
+                    style,
+                ))
                 .map_err(fail)?;
         }
         if !truth.is_empty() {
@@ -316,7 +349,10 @@ pub fn draw_world(path: &Path, batch: &SceneBatch, out: &RefineOutput, s: usize)
                 .map_err(fail)?;
         }
         chart
-            .draw_series(LineSeries::new(history.iter().copied(), color.stroke_width(4)))
+            .draw_series(LineSeries::new(
+                history.iter().copied(),
+                color.stroke_width(4),
+            ))
             .map_err(fail)?;
         if let Some(&now) = history.last() {
             chart

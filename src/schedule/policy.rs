@@ -442,7 +442,10 @@ mod tests {
             ..Policy::default_adaptive(5)
         };
         let e = bad.check().unwrap_err().to_string();
-        assert!(e.contains("stop rule plateau:-1") && !e.contains("--"), "{e}");
+        assert!(
+            e.contains("stop rule plateau:-1") && !e.contains("--"),
+            "{e}"
+        );
         let fixed = Policy {
             stop: StopRule::Plateau(0.5),
             ..Policy::fixed(5)

@@ -1,7 +1,6 @@
 //! Bad input: every case exits with code 2 and one line naming the file, the tensor and the
 //! problem, and leaves no output behind (an existing output file stays as it was).
 
-
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -4,7 +4,6 @@
 //! refinement - uniform in the fixtures - and by the softmax of the iteration's logits after).
 //! The stop rule is the paper's (`StopRule::Fall`), which the official outputs follow.
 
-
 use crate::common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::metrics::softmax;

@@ -1,7 +1,6 @@
 //! The CPU reference path against the official model's outputs (tests/fixtures, made by running
 //! the official code): fixed iterations, adaptive stopping, batch independence.
 
-
 use crate::common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::schedule::{Policy, refine};

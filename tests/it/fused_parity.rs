@@ -1,7 +1,6 @@
 //! The fused CPU path against the reference path and the official outputs, for every
 //! instruction set this processor runs.
 
-
 use crate::common::*;
 use smartrefine::cpu::CpuBackend;
 use smartrefine::fused::{FusedCpuBackend, Isa};

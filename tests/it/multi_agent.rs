@@ -3,7 +3,6 @@
 //! under a budget); files with `agent_offsets` round-trip and stream by whole scenes; a broken
 //! multi-agent batch is refused naming the tensor, by the engine and by the file reader.
 
-
 use crate::common::{bits, fixture, grouped, scenes, scratch};
 use smartrefine::Error;
 use smartrefine::engine::{Device, Engine};

@@ -5,8 +5,8 @@ use glam::DVec2;
 use smartrefine::data::backbone::Backbone;
 use smartrefine::data::synth::map::{Lane, Map, build};
 use smartrefine::data::synth::{
-    AgentCount, DT, LANE_RADIUS, MapKind, SynthConfig, Turn, generate_scenes,
-    generate_traffic, wrap_angle,
+    AgentCount, DT, LANE_RADIUS, MapKind, SynthConfig, Turn, generate_scenes, generate_traffic,
+    wrap_angle,
 };
 use smartrefine::data::{scene_batch, synthetic_set};
 use smartrefine::rng::StableRng;

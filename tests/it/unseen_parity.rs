@@ -1,7 +1,6 @@
 //! Parity with the official outputs on batches the engine was not developed on: denser synthetic
 //! scenes and the segment counts N = 1, 3, 5, 6 (tests/fixtures/unseen/README.md).
 
-
 use crate::common::*;
 use crate::gpu_common::gpu_backend;
 use smartrefine::cpu::CpuBackend;

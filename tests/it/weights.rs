@@ -1,7 +1,6 @@
 //! Weight files: configuration inferred from shapes, official checkpoint prefixes, and errors
 //! that name the tensor and both shapes.
 
-
 use crate::common::*;
 use smartrefine::model::Weights;
 
