@@ -4,9 +4,11 @@
 //      kq_h = W_k_h^T q_h / sqrt(d) (so keys are never formed: q.(W_k n + b_k) differs from
 //      kq.n by a per-head constant, which softmax ignores), and the per-anchor part of the edge
 //      embedding, base = u_2 + second-layer biases of the two lane-point MLPs.
-//   2. Retrieval: the scene's lane points are tested CHANNELS at a time (f32, strict
-//      |p - a| < radius); hits are compacted in order into a queue (prefix sum in workgroup
-//      memory). Every point is tested once, nothing is capped: the count is exact.
+//   2. Retrieval: the walk over the scene's box hierarchy (attend_io.wgsl, boxes tested 32 at
+//      a time) yields runs of lane points that may hold hits; their points are tested CHANNELS
+//      at a time (f32, strict |p - a| < radius) and hits compacted in order into a queue
+//      (prefix sum in workgroup memory). Only boxes that hold no hit are skipped, nothing is
+//      capped: the count and the order are the linear scan's.
 //   3. Each tile of up to CHANNELS queued neighbours is encoded as a 64 x 64 activation tile:
 //      every invocation owns an 8 x 8 register block (tile.wgsl) of each layer's output, the
 //      products read the previous layer from workgroup memory and the weights from a uniform
@@ -37,8 +39,27 @@ var<workgroup> scan: array<u32, CHANNELS>;
 var<workgroup> run_max: array<f32, MAX_HEADS>;
 var<workgroup> run_sum: array<f32, MAX_HEADS>;
 var<workgroup> run_fix: array<f32, MAX_HEADS>;
-var<workgroup> lane_range: vec2<u32>;
+var<workgroup> lane_range: vec4<u32>;             // the scene's lane points [x, y), its first box z
 var<workgroup> found_now: u32;
+var<workgroup> box_bits: atomic<u32>;
+var<workgroup> box_live: u32;
+
+// The walk's box test (attend_io.wgsl, `walk_advance`), one box per invocation: the mask of
+// box records first .. first + count (count <= 32) that may hold a hit, in every invocation.
+fn live_boxes(first: u32, count: u32, a: Anchor, lid: u32) -> u32 {
+    if (lid == 0u) {
+        atomicStore(&box_bits, 0u);
+    }
+    workgroupBarrier();
+    if (lid < count && box_may_hold(first + lid, a)) {
+        atomicOr(&box_bits, 1u << lid);
+    }
+    workgroupBarrier();
+    if (lid == 0u) {
+        box_live = atomicLoad(&box_bits);
+    }
+    return workgroupUniformLoad(&box_live);
+}
 
 // ReLU(LayerNorm(W f + b)) of a 2-input layer (region at vec4 offset `at`) for this block's
 // rows; the inputs are planes `plane` (x) and `plane + 1` (y) of `in_plane`.
@@ -120,7 +141,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
 
     // 1. Prologue (lane = channel).
     if (lid == 0u) {
-        lane_range = scenes[scene].lanes;
+        lane_range = vec4<u32>(scenes[scene].lanes, scenes[scene].boxes, 0u);
     }
     let xn = layer_norm(state_x[(scene * params.modes + mode) * HIDDEN + lid], lid, params.norm1);
     stage(xn, lid);
@@ -156,16 +177,21 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let range = workgroupUniformLoad(&lane_range);
 
     var queued = 0u;
-    var next = range.x;
+    var walk = walk_start(range.xy, range.z);
     var total = 0u;
     loop {
         // 2. Retrieval: fill the queue up to a full tile.
         loop {
-            if (queued >= CHANNELS || next >= range.y) {
+            if (queued >= CHANNELS) {
                 break;
             }
-            let index = next + lid;
-            let hit = select(0u, 1u, is_hit(index, range.y, a));
+            if (walk.next >= walk.stop) {
+                if (!walk_advance(&walk, a, lid, 32u)) {
+                    break;
+                }
+            }
+            let index = walk.next + lid;
+            let hit = select(0u, 1u, is_hit(index, walk.stop, a));
             scan[lid] = hit;
             workgroupBarrier();
             for (var off = 1u; off < CHANNELS; off = off << 1u) {
@@ -186,7 +212,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             let found = workgroupUniformLoad(&found_now);
             queued += found;
             total += found;
-            next += CHANNELS;
+            walk.next += CHANNELS;
         }
         if (queued == 0u) {
             break;

@@ -6,9 +6,11 @@
 //   1. Prologue (invocation = SUBGROUP_WIDTH channels): xn = norm1(x), q = lin_q(xn), the folded keys
 //      kq_h = W_k_h^T q_h / sqrt(d) and base = u_2 + second-layer biases, as attend.wgsl, with
 //      the row sums of its LayerNorms taken by subgroup sums.
-//   2. Retrieval: lane points tested SUBGROUP_WIDTH at a time (strict |p - a| < radius, the reference's
-//      rounding), hits compacted in order into a queue held in registers, from one subgroup
-//      ballot per step; exact count.
+//   2. Retrieval: the walk over the scene's box hierarchy (attend_io.wgsl, boxes tested
+//      SUBGROUP_WIDTH at a time by one ballot) yields runs of lane points that may hold hits;
+//      their points are tested SUBGROUP_WIDTH at a time (strict |p - a| < radius, the
+//      reference's rounding), hits compacted in order into a queue held in registers, from one
+//      subgroup ballot per step; exact count, the linear scan's order.
 //   3. Each invocation encodes one queued neighbour with code whose weights are literals
 //      (generated per segment block by src/gpu/neighbour_code.rs and spliced in at the
 //      `// @` marker lines) and folds it into its own online softmax; no workgroup memory and
@@ -21,6 +23,12 @@
 override SUBGROUP_WIDTH: u32 = 8u;
 
 var<workgroup> base: array<vec4<f32>, 16>;          // per-anchor part of every z_j
+
+// The walk's box test (attend_io.wgsl, `walk_advance`), one box per invocation, by one ballot
+// (no barrier): the mask of box records first .. first + count that may hold a hit.
+fn live_boxes(first: u32, count: u32, a: Anchor, lid: u32) -> u32 {
+    return subgroupBallot(lid < count && box_may_hold(first + lid, a)).x;
+}
 
 // The LayerNorm of the H channels held SUBGROUP_WIDTH apart by the invocations (`v[t]` is channel
 // lid + SUBGROUP_WIDTH t), staged as element c of `staged`.
@@ -100,20 +108,25 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     // The queue of hits not yet encoded lives in registers: entry l in invocation l's
     // `queue_lo`, entry SUBGROUP_WIDTH + l in its `queue_hi`. No barrier inside the loop (a barrier
     // would make every running value a saved coroutine value on a software adapter).
-    let range = scenes[scene].lanes;
+    var walk = walk_start(scenes[scene].lanes, scenes[scene].boxes);
     var queue_lo = 0u;
     var queue_hi = 0u;
     var queued = 0u;
-    var next = range.x;
     var total = 0u;
     loop {
         // 2. Retrieval: fill the queue up to one neighbour per invocation.
         loop {
-            if (queued >= SUBGROUP_WIDTH || next >= range.y) {
+            if (queued >= SUBGROUP_WIDTH) {
                 break;
             }
+            if (walk.next >= walk.stop) {
+                if (!walk_advance(&walk, a, lid, SUBGROUP_WIDTH)) {
+                    break;
+                }
+            }
+            let next = walk.next;
             let index = next + lid;
-            let hit = select(0u, 1u, is_hit(index, range.y, a));
+            let hit = select(0u, 1u, is_hit(index, walk.stop, a));
             // The hits of this step in lane order; invocation l takes the hit that lands at
             // queue entry l (or SUBGROUP_WIDTH + l): the (l - queued)-th set bit.
             let mask = subgroupBallot(hit == 1u).x;
@@ -133,7 +146,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             }
             queued += found;
             total += found;
-            next += SUBGROUP_WIDTH;
+            walk.next += SUBGROUP_WIDTH;
         }
         if (queued == 0u) {
             break;

@@ -12,7 +12,8 @@ struct Scene {
     origin: vec2<f32>,   // agent position, scene frame, metres
     rotation: vec2<f32>, // (cos, sin) of the agent heading
     lanes: vec2<u32>,    // lane points [begin, end)
-    pad: vec2<u32>,
+    boxes: u32,          // its first box record in `lanes` (attend_io.wgsl, the walk)
+    pad: u32,
 }
 
 struct Anchor {

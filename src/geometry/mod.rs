@@ -1,11 +1,16 @@
 //! The geometry every compute path shares: frames, anchors, radii and radius retrieval
 //! (docs/model.md, "Frames" and iteration steps 1-3), and the per-scene spatial index that answers
-//! retrieval exactly as the linear scan does (`lane_index`). Retrieval is decided in f32 exactly
+//! retrieval exactly as the linear scan does (`lane_index`; the GPU path's order-keeping box
+//! hierarchy, `lane_boxes`). Retrieval is decided in f32 exactly
 //! as the official code decides it: trajectories stay f32, the scene-frame transform and every
 //! distance are f32, the test is a strict `<`.
 
+mod lane_boxes;
 mod lane_index;
 
+pub use lane_boxes::{
+    BOX_CHUNK, BOX_MARGIN, BOX_SLACK, LaneBox, LaneBoxes, WalkCost, box_may_hold,
+};
 pub use lane_index::LaneIndex;
 
 use crate::model::ModelConfig;

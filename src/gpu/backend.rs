@@ -16,9 +16,10 @@ use super::context::{GpuContext, Requirements};
 use super::groups::BindGroups;
 use super::ops::{self, Kernels, Op, Step};
 use super::pipelines::{CHANNELS, ELEMENTS};
-use super::upload::{LaneRecord, lane_records, scene_records};
+use super::upload::{LaneRecord, box_records, lane_records, scene_records};
 use super::weights::{NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, PackedWeights};
 use crate::error::{Error, Result};
+use crate::geometry::LaneBoxes;
 use crate::model::{HIDDEN, ModelConfig, Weights};
 use crate::scene::{RefineOutput, SceneBatch};
 use crate::schedule::{Backend, Iterated};
@@ -182,6 +183,7 @@ impl GpuBackend {
             embed_dim: batch.embed_dim,
             max_iterations,
             lane_points: batch.lanes.len(),
+            lane_boxes: box_records(batch),
             records: Op::iteration(self.config.segments).len(),
         }
     }
@@ -193,6 +195,7 @@ impl GpuBackend {
         let k = batch.modes as u64;
         let one = BatchShape {
             lane_points: 0,
+            lane_boxes: 0,
             ..self.shape_of(batch, 1, self.config.iterations)
         };
         // The largest storage buffer's bytes per scene.
@@ -386,15 +389,21 @@ impl Backend for GpuBackend {
         if let Some(cap) = self.scene_cap {
             chunk = chunk.min(cap.max(1));
         }
-        // Every chunk's lane points must fit one binding too.
+        // Every chunk's lane points and their boxes must fit one binding too.
         let l = &self.ctx.limits;
         let lane_limit = l.max_storage_buffer_binding_size.min(l.max_buffer_size)
             / size_of::<LaneRecord>() as u64;
         let s = batch.scenes();
+        let records: Vec<u64> = (0..s)
+            .map(|scene| {
+                let n = batch.lane_range(scene).len();
+                (n + LaneBoxes::records(n)) as u64
+            })
+            .collect();
         let fits = |c: usize| {
             (0..s).step_by(c.max(1)).all(|first| {
                 let last = (first + c).min(s);
-                (batch.lane_offsets[last] - batch.lane_offsets[first]) as u64 <= lane_limit
+                records[first..last].iter().sum::<u64>() <= lane_limit
             })
         };
         while chunk > 1 && !fits(chunk) {

@@ -26,6 +26,8 @@ pub struct BatchShape {
     pub embed_dim: usize,
     pub max_iterations: usize,
     pub lane_points: usize,
+    /// Box records of the retrieval's hierarchies after the lane points (`upload::box_records`).
+    pub lane_boxes: usize,
     /// Params records one submission writes (an iteration's ops, `ops::Op::iteration`).
     pub records: usize,
 }
@@ -41,7 +43,8 @@ pub enum Resource {
     Weights4,
     /// One segment block's per-neighbour parameters (a uniform window).
     NeighbourWeights,
-    /// `[P]` lane-point records.
+    /// `[P]` lane-point records, then every scene's retrieval box hierarchy (`Lane` records,
+    /// `upload::lane_records`).
     Lanes,
     /// `[S]` scene records (origin, rotation, lane range).
     Scenes,
@@ -113,7 +116,9 @@ impl Resource {
         Some(match self {
             Self::Weights | Self::Weights4 | Self::NeighbourWeights => return None,
             Self::Params => shape.records as u64 * PARAMS_RECORD,
-            Self::Lanes => shape.lane_points as u64 * size_of::<LaneRecord>() as u64,
+            Self::Lanes => {
+                (shape.lane_points + shape.lane_boxes) as u64 * size_of::<LaneRecord>() as u64
+            }
             Self::Scenes => r * size_of::<SceneRecord>() as u64,
             Self::Anchors => r * n * k * size_of::<AnchorRecord>() as u64,
             Self::ActiveScenes => r * 4,

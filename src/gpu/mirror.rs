@@ -142,7 +142,7 @@ impl Mirror for HeadParams {
 
 impl Mirror for SceneRecord {
     fn leaves(p: &str, at: usize, out: &mut Leaves) {
-        plain!(out, p, at, SceneRecord: origin, rotation, lanes);
+        plain!(out, p, at, SceneRecord: origin, rotation, lanes, boxes);
     }
 }
 
@@ -235,6 +235,7 @@ fn the_cost_model_counts_records_as_the_kernels_lay_them_out() {
         embed_dim: 1,
         max_iterations: 1,
         lane_points: 1,
+        lane_boxes: 0,
         records: 1,
     };
     let bytes = |r: Resource| r.bytes(&shape, 1).unwrap();

@@ -3,11 +3,13 @@
 //! shader spells one of them out. The layer-norm epsilon and the Laplace scale floor are the
 //! model's (`model::LAYER_NORM_EPS`, `cpu::refine::MIN_SCALE`), the head count bound and the
 //! hidden width the kernels', the neighbour region's offsets the weight packer's
-//! (`weights::NEIGHBOUR_REGION`).
+//! (`weights::NEIGHBOUR_REGION`), the retrieval's box hierarchy's (`geometry::BOX_CHUNK`,
+//! `BOX_SLACK`, `BOX_MARGIN`).
 
 use super::neighbour_code::literal;
 use super::weights::{NEIGHBOUR_REGION, NEIGHBOUR_VEC4};
 use crate::cpu::refine::MIN_SCALE;
+use crate::geometry::{BOX_CHUNK, BOX_MARGIN, BOX_SLACK};
 use crate::model::{HIDDEN, LAYER_NORM_EPS};
 
 /// Heads the attention kernels' workgroup arrays have room for.
@@ -27,7 +29,10 @@ pub fn prelude() -> String {
         u32(name, at);
         at += vec4s;
     }
+    u32("BOX_CHUNK", BOX_CHUNK);
     s.push_str(&format!("const LN_EPS: f32 = {};\n", f32(LAYER_NORM_EPS)));
+    s.push_str(&format!("const BOX_SLACK: f32 = {};\n", f32(BOX_SLACK)));
+    s.push_str(&format!("const BOX_MARGIN: f32 = {};\n", f32(BOX_MARGIN)));
     s.push_str(&format!(
         "const MIN_SCALE: f32 = {};\n",
         f32(MIN_SCALE as f32)
@@ -47,6 +52,11 @@ mod tests {
         assert!(p.contains("const NEIGHBOUR_VEC4: u32 = 3424u;"), "{p}");
         assert!(p.contains("const SECOND1: u32 = 1184u;"), "{p}");
         assert!(p.contains("const OUT_B: u32 = 3408u;"), "{p}");
+        assert!(p.contains("const BOX_CHUNK: u32 = 32u;"), "{p}");
+        assert!(p.contains(&format!(
+            "BOX_MARGIN: f32 = {};",
+            literal(1e-3, "").unwrap()
+        )));
         // 1e-5 and 1e-3 as exact f32 hexadecimal literals.
         assert!(p.contains(&format!("LN_EPS: f32 = {};", literal(1e-5, "").unwrap())));
         assert!(p.contains(&format!("MIN_SCALE: f32 = {};", literal(1e-3, "").unwrap())));

@@ -1,10 +1,13 @@
 //! Host-side records for the per-batch buffers, byte for byte as the shaders declare them
 //! (`Scene` and `Anchor` in geometry.wgsl, `Lane` in attend_io.wgsl), and the anchor records
-//! the anchors kernel writes (read back by the trace).
+//! the anchors kernel writes (read back by the trace). The `lanes` buffer holds every lane point,
+//! then each scene's retrieval box hierarchy (`geometry::LaneBoxes`, once per scene) as `Lane`
+//! records; each agent's scene record points at its scene's first box.
 
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::{Error, Result};
+use crate::geometry::LaneBoxes;
 use crate::scene::SceneBatch;
 
 /// Mirrors `Scene`.
@@ -17,10 +20,13 @@ pub struct SceneRecord {
     pub rotation: [f32; 2],
     /// Lane points `[begin, end)` of the scene.
     pub lanes: [u32; 2],
-    pub _pad: [u32; 2],
+    /// The scene's first box record in `lanes` (its chunk boxes, then its super-chunk boxes).
+    pub boxes: u32,
+    pub _pad: u32,
 }
 
-/// Mirrors `Lane`.
+/// Mirrors `Lane`: a lane point, or a box of the retrieval's hierarchy (`position` its smallest
+/// corner, `vector` its largest, `flags` 0).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable)]
 pub struct LaneRecord {
@@ -48,13 +54,37 @@ pub struct AnchorRecord {
     pub _pad: [u32; 2],
 }
 
+/// Box records of every scene of `batch` (the records after the lane points in `lanes`).
+pub fn box_records(batch: &SceneBatch) -> usize {
+    (0..batch.scenes())
+        .map(|s| LaneBoxes::records(batch.lane_range(s).len()))
+        .sum()
+}
+
+/// The index in `lanes` of each scene's first box record: after every lane point, scene by
+/// scene.
+fn box_offsets(batch: &SceneBatch) -> Vec<usize> {
+    let mut at = batch.lanes.len();
+    (0..batch.scenes())
+        .map(|s| {
+            let first = at;
+            at += LaneBoxes::records(batch.lane_range(s).len());
+            first
+        })
+        .collect()
+}
+
 pub fn scene_records(batch: &SceneBatch) -> Result<Vec<SceneRecord>> {
-    let max = batch.lanes.len();
+    let max = batch.lanes.len() + box_records(batch);
     if u32::try_from(max).is_err() {
         return Err(Error::Input(format!(
-            "{max} lane points in one batch; the GPU path indexes them with 32 bits"
+            "{} lane points and {} retrieval boxes in one batch; the GPU path indexes them with \
+             32 bits",
+            batch.lanes.len(),
+            max - batch.lanes.len()
         )));
     }
+    let boxes = box_offsets(batch);
     Ok((0..batch.agents())
         .map(|s| {
             let (sin, cos) = batch.agent_heading[s].sin_cos();
@@ -63,15 +93,17 @@ pub fn scene_records(batch: &SceneBatch) -> Result<Vec<SceneRecord>> {
                 origin: batch.agent_origin[s],
                 rotation: [cos, sin],
                 lanes: [range.start as u32, range.end as u32],
-                _pad: [0; 2],
+                boxes: boxes[batch.scene_of(s)] as u32,
+                _pad: 0,
             }
         })
         .collect())
 }
 
+/// Every lane point's record, then every scene's box hierarchy (`box_offsets` order).
 pub fn lane_records(batch: &SceneBatch) -> Vec<LaneRecord> {
     let l = &batch.lanes;
-    (0..l.len())
+    let mut records: Vec<LaneRecord> = (0..l.len())
         .map(|j| LaneRecord {
             position: l.positions[j],
             vector: l.vectors[j],
@@ -80,5 +112,22 @@ pub fn lane_records(batch: &SceneBatch) -> Vec<LaneRecord> {
                 | u32::from(l.traffic_control[j]) << 3,
             _pad: 0,
         })
-        .collect()
+        .collect();
+    records.reserve(box_records(batch));
+    for s in 0..batch.scenes() {
+        let boxes = LaneBoxes::new(&l.positions[batch.lane_range(s)]);
+        records.extend(
+            boxes
+                .chunks
+                .iter()
+                .chain(&boxes.supers)
+                .map(|b| LaneRecord {
+                    position: b.min,
+                    vector: b.max,
+                    flags: 0,
+                    _pad: 0,
+                }),
+        );
+    }
+    records
 }

@@ -38,10 +38,15 @@ pub struct RunCounts {
     /// Sum over attention dispatches of the most tiles one anchor of the dispatch encoded (the
     /// dispatch's slowest workgroup).
     pub critical_tiles: u64,
-    /// Lane points tested by the retrieval: every anchor scans all of its scene's points.
+    /// Lane points tested by the retrieval, at most: every point of the anchor's scene. The
+    /// kernels walk a box hierarchy (`geometry::LaneBoxes`) and test only the points of chunks
+    /// whose box may hold a hit, which depends on where the anchors are, and the counts do not
+    /// hold the anchors: this is the linear scan's count, an upper bound (the box records the walk
+    /// reads, at most 1/31 of the points, are left out).
     pub lanes_scanned: u64,
     /// Sum over attention dispatches of the lane points of the active scenes (each scene's
-    /// points once per dispatch, however many of its anchors scan them).
+    /// points once per dispatch, however many of its anchors scan them; an upper bound, as
+    /// `lanes_scanned`).
     pub lanes_per_dispatch: u64,
     /// Lane points uploaded.
     pub lane_points: u64,
