@@ -168,8 +168,9 @@ fn walk_advance(w: ptr<function, Walk>, a: Anchor, lid: u32, window: u32) -> boo
             (*w).sup_next += window;
             continue;
         }
-        return false;
+        break;
     }
+    return false;
 }
 
 // Channel c of the attention output m = W_v_h nbar_h + b_v_h, nbar in `per_head`.

@@ -429,6 +429,17 @@ mod tests {
     }
 
     #[test]
+    fn every_kernel_validates() {
+        use naga::valid::{Capabilities, ValidationFlags, Validator};
+        for spec in every_kernel() {
+            let module = parse(spec.label, &spec.source).unwrap_or_else(|e| panic!("{e}"));
+            Validator::new(ValidationFlags::all(), Capabilities::all())
+                .validate(&module)
+                .unwrap_or_else(|e| panic!("`{}`: {}", spec.label, e.emit_to_string(&spec.source)));
+        }
+    }
+
+    #[test]
     fn a_swapped_or_missing_binding_is_named() {
         let spec = update::spec();
         // traj and scale have the same size: swapping them passes wgpu's validation.
