@@ -262,6 +262,38 @@ impl TensorSource for TensorFile {
     }
 }
 
+/// `bare` (a serialized file without metadata) with `metadata` as the header's first member, its
+/// keys in sorted order: the same tensors and metadata always give the same bytes (the
+/// safetensors crate writes metadata in a `HashMap`'s iteration order, which varies run to run).
+fn with_sorted_metadata(
+    bare: &[u8],
+    metadata: &HashMap<String, String>,
+) -> Result<Vec<u8>, String> {
+    let length = bare
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize)
+        .ok_or("serialized file without a header")?;
+    let header = bare
+        .get(8..8 + length)
+        .and_then(|h| std::str::from_utf8(h).ok())
+        .ok_or("serialized file with a broken header")?
+        .trim_end();
+    let tensors = header
+        .strip_prefix('{')
+        .and_then(|h| h.strip_suffix('}'))
+        .ok_or("serialized header is not a JSON object")?;
+    let sorted: std::collections::BTreeMap<&String, &String> = metadata.iter().collect();
+    let sorted = serde_json::to_string(&sorted).map_err(|e| e.to_string())?;
+    let separator = if tensors.is_empty() { "" } else { "," };
+    let mut header = format!("{{\"__metadata__\":{sorted}{separator}{tensors}}}").into_bytes();
+    header.resize(header.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + header.len() + bare.len() - 8 - length);
+    out.extend((header.len() as u64).to_le_bytes());
+    out.extend(header);
+    out.extend(&bare[8 + length..]);
+    Ok(out)
+}
+
 /// Collects tensors and writes them as one safetensors file, atomically.
 #[derive(Default)]
 pub struct TensorWriter {
@@ -331,8 +363,11 @@ impl TensorWriter {
             })
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| e.to_string())?;
-        let metadata = (!self.metadata.is_empty()).then(|| self.metadata.clone());
-        safetensors::serialize(views, metadata).map_err(|e| e.to_string())
+        let bare = safetensors::serialize(views, None).map_err(|e| e.to_string())?;
+        if self.metadata.is_empty() {
+            return Ok(bare);
+        }
+        with_sorted_metadata(&bare, &self.metadata)
     }
 
     /// Writes the file to a temporary name beside `path`, then renames it into place.
@@ -420,5 +455,41 @@ impl Drop for AtomicFile {
         if !self.committed {
             let _ = fs::remove_file(&self.tmp);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn writer(keys: &[&str]) -> TensorWriter {
+        let mut w = TensorWriter::new();
+        w.f32("b", &[2], &[1.0, 2.0]).u8("a", &[3], &[1, 2, 3]);
+        for k in keys {
+            w.metadata(k, format!("value of \"{k}\""));
+        }
+        w
+    }
+
+    #[test]
+    fn the_same_tensors_and_metadata_give_the_same_bytes() {
+        let keys = [
+            "seed", "source", "backbone", "config", "commit", "time", "z", "a",
+        ];
+        let reversed: Vec<&str> = keys.iter().rev().copied().collect();
+        let first = writer(&keys).to_bytes().unwrap();
+        for _ in 0..8 {
+            assert_eq!(writer(&reversed).to_bytes().unwrap(), first);
+        }
+        let (_, header) = SafeTensors::read_metadata(&first).unwrap();
+        let metadata = header.metadata().clone().unwrap();
+        assert_eq!(metadata.len(), keys.len());
+        assert_eq!(metadata["seed"], "value of \"seed\"");
+        let parsed = SafeTensors::deserialize(&first).unwrap();
+        assert_eq!(parsed.tensor("a").unwrap().data(), &[1, 2, 3]);
+        let bare = writer(&[]).to_bytes().unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bare).unwrap();
+        assert!(header.metadata().is_none());
+        assert_eq!(&bare[bare.len() - 11..], &first[first.len() - 11..]);
     }
 }

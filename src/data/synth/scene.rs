@@ -311,6 +311,34 @@ pub fn generate(config: SynthConfig, seed: u64, index: u64) -> SynthScene {
     )
 }
 
+/// The lane points of `map` that `keep` accepts (each point's map position, before the step to
+/// the next point), in lane order, moved into the scene frame by `to_scene`; traffic-control
+/// flags only where `controls` is on.
+pub(super) fn scene_lanes(
+    map: &Map,
+    to_scene: &dyn Fn(DVec2) -> DVec2,
+    controls: bool,
+    keep: impl Fn(DVec2) -> bool,
+) -> LanePoints {
+    let mut lanes = LanePoints::default();
+    for lane in &map.lanes {
+        for w in lane.points.windows(2) {
+            if !keep(w[0]) {
+                continue;
+            }
+            let (p, q) = (to_scene(w[0]), to_scene(w[1]));
+            lanes.positions.push([p.x as f32, p.y as f32]);
+            lanes.vectors.push([(q.x - p.x) as f32, (q.y - p.y) as f32]);
+            lanes.is_intersection.push(u8::from(lane.is_intersection));
+            lanes.turn_direction.push(lane.turn as u8);
+            lanes
+                .traffic_control
+                .push(u8::from(controls && lane.traffic_control));
+        }
+    }
+    lanes
+}
+
 /// Frames and lanes: the agent frame from the present sample, the scene frame the rigid motion
 /// `(psi, shift)` of the map's; with `crop`, the map ends that many metres ahead of the agent
 /// (lane points and graph alike); without `controls`, no lane point marks a traffic control.
@@ -331,24 +359,10 @@ fn assemble(
     };
     let to_scene = |p: DVec2| into_scene.apply(p) + shift;
     let origin = to_scene(now.position);
-    let mut lanes = LanePoints::default();
-    for lane in &map.lanes {
-        for w in lane.points.windows(2) {
-            if w[0].distance_squared(now.position) > LANE_RADIUS * LANE_RADIUS
-                || crop.is_some_and(|ahead| into_agent.apply(w[0] - now.position).x > ahead)
-            {
-                continue;
-            }
-            let (p, q) = (to_scene(w[0]), to_scene(w[1]));
-            lanes.positions.push([p.x as f32, p.y as f32]);
-            lanes.vectors.push([(q.x - p.x) as f32, (q.y - p.y) as f32]);
-            lanes.is_intersection.push(u8::from(lane.is_intersection));
-            lanes.turn_direction.push(lane.turn as u8);
-            lanes
-                .traffic_control
-                .push(u8::from(controls && lane.traffic_control));
-        }
-    }
+    let lanes = scene_lanes(map, &to_scene, controls, |p| {
+        p.distance_squared(now.position) <= LANE_RADIUS * LANE_RADIUS
+            && !crop.is_some_and(|ahead| into_agent.apply(p - now.position).x > ahead)
+    });
     SynthScene {
         kind: map.kind,
         behaviour,

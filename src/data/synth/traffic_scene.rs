@@ -16,7 +16,8 @@ use super::geometry::Rotation;
 use super::map::{Map, MapKind};
 use super::map_graph::from_synth_map;
 use super::scene::{
-    Behaviour, LANE_RADIUS, draw_map, kind_is_road, pick_exit, route, speed_plan, style,
+    Behaviour, LANE_RADIUS, draw_map, kind_is_road, pick_exit, route, scene_lanes, speed_plan,
+    style,
 };
 use super::simulated_driver::{Noise, Sample, Vehicle, safe_speed};
 use super::traffic::{Driver, LaneChangePlan, StepLog, simulate, stop_at};
@@ -222,26 +223,11 @@ pub fn generate_traffic(
             assemble_agent(d, samples, log, present, &map, psi, &to_scene, controls)
         })
         .collect();
-    let mut lanes = LanePoints::default();
     let nows: Vec<DVec2> = samples.iter().map(|s| s[present].position).collect();
-    for lane in &map.lanes {
-        for w in lane.points.windows(2) {
-            if nows
-                .iter()
-                .all(|&p| w[0].distance_squared(p) > LANE_RADIUS * LANE_RADIUS)
-            {
-                continue;
-            }
-            let (p, q) = (to_scene(w[0]), to_scene(w[1]));
-            lanes.positions.push([p.x as f32, p.y as f32]);
-            lanes.vectors.push([(q.x - p.x) as f32, (q.y - p.y) as f32]);
-            lanes.is_intersection.push(u8::from(lane.is_intersection));
-            lanes.turn_direction.push(lane.turn as u8);
-            lanes
-                .traffic_control
-                .push(u8::from(controls && lane.traffic_control));
-        }
-    }
+    let lanes = scene_lanes(&map, &to_scene, controls, |p| {
+        nows.iter()
+            .any(|&now| p.distance_squared(now) <= LANE_RADIUS * LANE_RADIUS)
+    });
     TrafficScene {
         kind: map.kind,
         agents,
