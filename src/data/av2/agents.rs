@@ -24,13 +24,11 @@ use std::fmt;
 use std::str::FromStr;
 
 use super::error::Av2Error;
-use super::lane_graph::{lane_graph, shown_to};
-use super::map::{Av2Map, turn_directions};
-use super::scenario::{Scenario, Track};
-use super::scene::{fill_gaps, steps, to_agent};
-use super::{FUTURE_STEPS, HISTORY_STEPS, LANE_RADIUS, PRESENT};
-use crate::data::lane_graph::LaneGraph;
-use crate::scene::{LanePoints, SceneIdentity};
+use super::map::Av2Map;
+use super::scenario::Scenario;
+use super::track::{AgentTrack, agent_track, focal_at_present, scene_lanes};
+use super::{LANE_RADIUS, PRESENT};
+use crate::scene::LanePoints;
 
 /// `object_category` of a scored (non-focal) track.
 pub const SCORED_CATEGORY: i64 = 2;
@@ -72,31 +70,6 @@ impl fmt::Display for Agents {
     }
 }
 
-/// One agent of a scored scene: its past and future in its own agent frame.
-#[derive(Debug, Clone, PartialEq)]
-pub struct AgentTrack {
-    /// The scenario, this agent's track and the scene's world offset.
-    pub identity: SceneIdentity,
-    /// vehicle, pedestrian, cyclist, ...
-    pub object_type: String,
-    /// 3 for the focal track, 2 for a scored one.
-    pub category: i64,
-    /// Position at step 49, scene frame, as stored.
-    pub origin: [f32; 2],
-    /// Heading at step 49 (world = scene frame), as stored.
-    pub heading: f32,
-    /// `[HISTORY_STEPS]` agent frame, steps 0..=49; the last is the origin.
-    pub history: Vec<[f64; 2]>,
-    /// Which history steps are observed (the others are filled, as in the focal scene).
-    pub history_valid: Vec<bool>,
-    /// `[FUTURE_STEPS]` agent frame (0 where not valid); None without any future row.
-    pub future: Option<Vec<[f64; 2]>>,
-    /// Which future steps are observed.
-    pub future_valid: Vec<bool>,
-    /// The map's lane graph near the agent, agent frame.
-    pub graph: LaneGraph,
-}
-
 /// A scenario's scored agents over its map.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScoredScene {
@@ -118,38 +91,17 @@ pub fn scored_scene(
     path: &str,
     map_path: &str,
 ) -> Result<ScoredScene, Av2Error> {
-    let focal = scenario.focal(path)?;
-    let now = focal.at(PRESENT).ok_or_else(|| Av2Error::GapAtPresent {
-        path: path.to_string(),
-        track: focal.id.clone(),
-        step: PRESENT,
-        observed: focal
-            .states
-            .iter()
-            .filter(|s| s.timestep <= PRESENT)
-            .count(),
-    })?;
-    if !(now.position.iter().all(|v| v.is_finite()) && now.heading.is_finite()) {
-        return Err(Av2Error::BadFocalTrack {
-            path: path.to_string(),
-            track: focal.id.clone(),
-            problem: format!(
-                "position ({}, {}) or heading {} at step {PRESENT} is not finite",
-                now.position[0], now.position[1], now.heading
-            ),
-        });
-    }
-    let offset = now.position;
+    let (focal, offset) = focal_at_present(scenario, path)?;
     let scored = scenario
         .tracks
         .iter()
         .filter(|t| t.category == SCORED_CATEGORY);
-    let mut agents = vec![agent(scenario, focal, offset, map)];
+    let mut agents = vec![agent_track(scenario, focal, offset, map)];
     let mut left_out = 0;
     for track in scored {
         match track.at(PRESENT) {
             Some(s) if s.position.iter().all(|v| v.is_finite()) && s.heading.is_finite() => {
-                agents.push(agent(scenario, track, offset, map));
+                agents.push(agent_track(scenario, track, offset, map));
             }
             _ => left_out += 1,
         }
@@ -171,96 +123,6 @@ pub fn scored_scene(
         lane_segments,
         left_out,
     })
-}
-
-/// The agent of `track` (valid at the present) in a scene whose frame starts at world `offset`.
-fn agent(scenario: &Scenario, track: &Track, offset: [f64; 2], map: &Av2Map) -> AgentTrack {
-    let now = track.at(PRESENT).map_or([0.0; 2], |s| s.position);
-    let heading = track.at(PRESENT).map_or(0.0, |s| s.heading) as f32;
-    // (0, 0) for the focal track, whose position is `offset`.
-    let origin = [(now[0] - offset[0]) as f32, (now[1] - offset[1]) as f32];
-    // The frame of the stored origin and heading (world = offset + origin), exactly.
-    let world_origin = [
-        offset[0] + f64::from(origin[0]),
-        offset[1] + f64::from(origin[1]),
-    ];
-    let frame = |p: [f64; 2]| to_agent(world_origin, f64::from(heading), p);
-    let (history, history_valid) = steps(track, 0, HISTORY_STEPS, &frame);
-    let history = fill_gaps(&history, &history_valid);
-    let (future, future_valid) = steps(track, HISTORY_STEPS, FUTURE_STEPS, &frame);
-    let has_future = future_valid.iter().any(|&v| v);
-    AgentTrack {
-        identity: SceneIdentity {
-            scenario_id: scenario.scenario_id.clone(),
-            track_id: track.id.clone(),
-            world_offset: offset,
-            city: scenario.city.clone(),
-        },
-        object_type: track.object_type.clone(),
-        category: track.category,
-        origin,
-        heading,
-        history,
-        history_valid,
-        future: has_future.then(|| {
-            future
-                .iter()
-                .zip(&future_valid)
-                .map(|(&p, &v)| if v { p } else { [0.0; 2] })
-                .collect()
-        }),
-        future_valid,
-        graph: lane_graph(map, &track.object_type, frame),
-    }
-}
-
-/// The lane points shown to some agent within `LANE_RADIUS` of some agent (scene frame), and
-/// how many segments they come from.
-fn scene_lanes(map: &Av2Map, agents: &[AgentTrack], offset: [f64; 2]) -> (LanePoints, usize) {
-    let turns = turn_directions(map);
-    let centres: Vec<[f64; 2]> = agents
-        .iter()
-        .map(|a| {
-            [
-                offset[0] + f64::from(a.origin[0]),
-                offset[1] + f64::from(a.origin[1]),
-            ]
-        })
-        .collect();
-    let r2 = LANE_RADIUS * LANE_RADIUS;
-    let mut lanes = LanePoints::default();
-    let mut segments = 0;
-    for (lane, &turn) in map.lanes.iter().zip(&turns) {
-        if !agents
-            .iter()
-            .any(|a| shown_to(&a.object_type, &lane.lane_type))
-        {
-            continue;
-        }
-        let before = lanes.len();
-        for w in lane.centerline.windows(2) {
-            let (p, q) = (w[0], w[1]);
-            let near = centres.iter().any(|c| {
-                let (dx, dy) = (p[0] - c[0], p[1] - c[1]);
-                dx * dx + dy * dy <= r2
-            });
-            if !near {
-                continue;
-            }
-            lanes
-                .positions
-                .push([(p[0] - offset[0]) as f32, (p[1] - offset[1]) as f32]);
-            lanes
-                .vectors
-                .push([(q[0] - p[0]) as f32, (q[1] - p[1]) as f32]);
-            lanes.is_intersection.push(u8::from(lane.is_intersection));
-            lanes.turn_direction.push(turn);
-            // AV2 maps carry no traffic controls.
-            lanes.traffic_control.push(0);
-        }
-        segments += usize::from(lanes.len() > before);
-    }
-    (lanes, segments)
 }
 
 #[cfg(test)]

@@ -13,15 +13,17 @@ pub mod map;
 pub mod scenario;
 mod scene;
 pub mod submission;
+mod track;
 
 use std::path::{Path, PathBuf};
 
-pub use agents::{AgentTrack, Agents, SCORED_CATEGORY, ScoredScene, scored_scene};
+pub use agents::{Agents, SCORED_CATEGORY, ScoredScene, scored_scene};
 pub use batch::{Loaded, av2_batch, av2_scored_batch, load_all, load_all_scored};
 pub use error::Av2Error;
 pub use map::{Av2Map, LaneSegment, read_map, turn_directions};
 pub use scenario::{ObjectState, Scenario, Track, read_scenario};
 pub use scene::{FocalScene, focal_scene};
+pub use track::AgentTrack;
 
 /// History steps including the present (5 s at 10 Hz).
 pub const HISTORY_STEPS: usize = 50;

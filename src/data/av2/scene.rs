@@ -16,10 +16,10 @@
 //! ground truth.
 
 use super::error::Av2Error;
-use super::lane_graph::{lane_graph, shown_to};
-use super::map::{Av2Map, turn_directions};
-use super::scenario::{Scenario, Track};
-use super::{FUTURE_STEPS, HISTORY_STEPS, LANE_RADIUS, PRESENT};
+use super::map::Av2Map;
+use super::scenario::Scenario;
+use super::track::{agent_track, focal_at_present, scene_lanes, to_agent};
+use super::{LANE_RADIUS, PRESENT};
 use crate::data::lane_graph::LaneGraph;
 use crate::scene::{LanePoints, SceneIdentity};
 
@@ -56,12 +56,6 @@ impl FocalScene {
     }
 }
 
-pub(super) fn to_agent(origin: [f64; 2], heading: f64, p: [f64; 2]) -> [f64; 2] {
-    let (sin, cos) = heading.sin_cos();
-    let (dx, dy) = (p[0] - origin[0], p[1] - origin[1]);
-    [cos * dx + sin * dy, -sin * dx + cos * dy]
-}
-
 /// Builds the scene of `scenario`'s focal track on `map`; `path` and `map_path` name the files
 /// in errors.
 pub fn focal_scene(
@@ -70,63 +64,9 @@ pub fn focal_scene(
     path: &str,
     map_path: &str,
 ) -> Result<FocalScene, Av2Error> {
-    let track = scenario.focal(path)?;
-    let bad = |problem: String| Av2Error::BadFocalTrack {
-        path: path.to_string(),
-        track: track.id.clone(),
-        problem,
-    };
-    let now = track.at(PRESENT).ok_or_else(|| Av2Error::GapAtPresent {
-        path: path.to_string(),
-        track: track.id.clone(),
-        step: PRESENT,
-        observed: track
-            .states
-            .iter()
-            .filter(|s| s.timestep <= PRESENT)
-            .count(),
-    })?;
-    if !(now.position.iter().all(|v| v.is_finite()) && now.heading.is_finite()) {
-        return Err(bad(format!(
-            "position ({}, {}) or heading {} at step {PRESENT} is not finite",
-            now.position[0], now.position[1], now.heading
-        )));
-    }
-    let offset = now.position;
-    let heading = now.heading as f32;
-    let frame = |p: [f64; 2]| to_agent(offset, f64::from(heading), p);
-
-    let (history, history_valid) = steps(track, 0, HISTORY_STEPS, &frame);
-    let history = fill_gaps(&history, &history_valid);
-    let (future, future_valid) = steps(track, HISTORY_STEPS, FUTURE_STEPS, &frame);
-    let has_future = future_valid.iter().any(|&v| v);
-
-    let turns = turn_directions(map);
-    let mut lanes = LanePoints::default();
-    let mut lane_segments = 0;
-    let r2 = LANE_RADIUS * LANE_RADIUS;
-    for (lane, &turn) in map.lanes.iter().zip(&turns) {
-        if !shown_to(&track.object_type, &lane.lane_type) {
-            continue;
-        }
-        let before = lanes.len();
-        for w in lane.centerline.windows(2) {
-            let (p, q) = (w[0], w[1]);
-            let (dx, dy) = (p[0] - offset[0], p[1] - offset[1]);
-            if dx * dx + dy * dy > r2 {
-                continue;
-            }
-            lanes.positions.push([dx as f32, dy as f32]);
-            lanes
-                .vectors
-                .push([(q[0] - p[0]) as f32, (q[1] - p[1]) as f32]);
-            lanes.is_intersection.push(u8::from(lane.is_intersection));
-            lanes.turn_direction.push(turn);
-            // AV2 maps carry no traffic controls.
-            lanes.traffic_control.push(0);
-        }
-        lane_segments += usize::from(lanes.len() > before);
-    }
+    let (focal, offset) = focal_at_present(scenario, path)?;
+    let agent = agent_track(scenario, focal, offset, map);
+    let (lanes, lane_segments) = scene_lanes(map, std::slice::from_ref(&agent), offset);
     if lanes.is_empty() {
         return Err(Av2Error::NoLanesNearby {
             scenario: path.to_string(),
@@ -138,89 +78,15 @@ pub fn focal_scene(
         });
     }
     Ok(FocalScene {
-        identity: SceneIdentity {
-            scenario_id: scenario.scenario_id.clone(),
-            track_id: track.id.clone(),
-            world_offset: offset,
-            city: scenario.city.clone(),
-        },
-        object_type: track.object_type.clone(),
-        heading,
-        history,
-        history_valid,
-        future: has_future.then(|| {
-            future
-                .iter()
-                .zip(&future_valid)
-                .map(|(&p, &v)| if v { p } else { [0.0; 2] })
-                .collect()
-        }),
-        future_valid,
+        identity: agent.identity,
+        object_type: agent.object_type,
+        heading: agent.heading,
+        history: agent.history,
+        history_valid: agent.history_valid,
+        future: agent.future,
+        future_valid: agent.future_valid,
         lanes,
         lane_segments,
-        graph: lane_graph(map, &track.object_type, frame),
+        graph: agent.graph,
     })
-}
-
-/// Agent-frame positions of steps `first..first + count` and which are observed (a row with a
-/// finite position).
-pub(super) fn steps(
-    track: &Track,
-    first: usize,
-    count: usize,
-    frame: &impl Fn([f64; 2]) -> [f64; 2],
-) -> (Vec<[f64; 2]>, Vec<bool>) {
-    (first..first + count)
-        .map(|step| match track.at(step) {
-            Some(s) if s.position.iter().all(|v| v.is_finite()) => (frame(s.position), true),
-            _ => ([0.0; 2], false),
-        })
-        .unzip()
-}
-
-/// Invalid steps filled linearly between the valid ones around them; before the first valid
-/// step, the first valid position. Needs the last step valid.
-pub(super) fn fill_gaps(points: &[[f64; 2]], valid: &[bool]) -> Vec<[f64; 2]> {
-    let known: Vec<usize> = (0..points.len()).filter(|&i| valid[i]).collect();
-    (0..points.len())
-        .map(|i| {
-            if valid[i] {
-                return points[i];
-            }
-            let after = known.iter().copied().find(|&k| k > i);
-            let before = known.iter().copied().rev().find(|&k| k < i);
-            match (before, after) {
-                (Some(a), Some(b)) => {
-                    let f = (i - a) as f64 / (b - a) as f64;
-                    let (p, q) = (points[a], points[b]);
-                    [p[0] + f * (q[0] - p[0]), p[1] + f * (q[1] - p[1])]
-                }
-                (None, Some(b)) => points[b],
-                (Some(a), None) => points[a],
-                (None, None) => [0.0; 2],
-            }
-        })
-        .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn gaps_fill_linearly_and_hold_before_the_first_observation() {
-        let points = [[9.0, 9.0], [0.0, 0.0], [9.0, 9.0], [2.0, 4.0], [3.0, 3.0]];
-        let valid = [false, true, false, true, true];
-        let filled = fill_gaps(&points, &valid);
-        assert_eq!(
-            filled,
-            vec![[0.0, 0.0], [0.0, 0.0], [1.0, 2.0], [2.0, 4.0], [3.0, 3.0]]
-        );
-    }
-
-    #[test]
-    fn agent_frame_puts_the_heading_along_x() {
-        let p = to_agent([10.0, 20.0], std::f64::consts::FRAC_PI_2, [10.0, 23.0]);
-        assert!((p[0] - 3.0).abs() < 1e-12 && p[1].abs() < 1e-12);
-    }
 }
