@@ -56,7 +56,7 @@ impl Work {
         let iterations: u64 = out.iterations.iter().map(|&i| i.max(0) as u64).sum();
         let mode_iterations = iterations * out.modes as u64;
         Self {
-            scenes: out.scenes() as u64,
+            scenes: out.agents() as u64,
             neighbours: out.total_edges(),
             mode_iterations,
             anchors: mode_iterations * out.segments as u64,

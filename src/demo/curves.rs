@@ -43,7 +43,7 @@ pub struct Curve {
 
 /// The point of `out` at `setting`.
 pub fn point(batch: &SceneBatch, out: &RefineOutput, setting: f64) -> Result<Point> {
-    let s = out.scenes().max(1) as f64;
+    let s = out.agents().max(1) as f64;
     Ok(Point {
         setting,
         mean_iterations: out.iterations.iter().map(|&i| f64::from(i)).sum::<f64>() / s,
@@ -59,7 +59,7 @@ pub fn capped(
     fixed: &[RefineOutput],
     cap: usize,
 ) -> Result<RefineOutput> {
-    let (s, k) = (adaptive.scenes(), adaptive.modes);
+    let (s, k) = (adaptive.agents(), adaptive.modes);
     let (t, n) = (adaptive.steps, adaptive.segments);
     let full = adaptive.max_iterations;
     if cap == 0 || cap > full || fixed.len() < full || batch.scenes() != s {

@@ -224,13 +224,13 @@ fn row(
     seconds: f64,
 ) -> Result<Row> {
     let metrics = evaluate(batch, &out.traj, Some(&out.pi))?;
-    let s = out.scenes().max(1) as f64;
+    let s = out.agents().max(1) as f64;
     Ok(Row {
         label,
         metrics,
         mean_iterations: out.iterations.iter().map(|&i| f64::from(i)).sum::<f64>() / s,
         mflops: Work::of(out).flops(engine.config(), out.modes) as f64 / s / 1e6,
-        scenes_per_second: out.scenes() as f64 / seconds.max(1e-9),
+        scenes_per_second: out.agents() as f64 / seconds.max(1e-9),
     })
 }
 

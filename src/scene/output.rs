@@ -58,11 +58,6 @@ impl RefineOutput {
         self.iterations.len()
     }
 
-    /// The rows of every tensor: [`RefineOutput::agents`].
-    pub fn scenes(&self) -> usize {
-        self.agents()
-    }
-
     /// Appends another output of the same sizes (chunked runs).
     pub fn append(&mut self, other: RefineOutput) {
         self.traj.extend(other.traj);
@@ -99,7 +94,7 @@ impl RefineOutput {
     /// write.
     pub fn to_writer(&self) -> TensorWriter {
         let (s, k, t, n, i) = (
-            self.scenes(),
+            self.agents(),
             self.modes,
             self.steps,
             self.segments,
@@ -119,7 +114,7 @@ impl RefineOutput {
     pub fn write(&self, path: &Path) -> Result<(), FileError> {
         let mut writer = super::OutputWriter::create(
             path,
-            self.scenes(),
+            self.agents(),
             self.modes,
             self.steps,
             self.segments,

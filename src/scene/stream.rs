@@ -211,36 +211,31 @@ pub fn chunk_ranges(scenes: usize, chunk: usize) -> impl Iterator<Item = Range<u
 /// A refinement output file opened for reading by chunks.
 pub struct OutputFile {
     index: TensorIndex,
-    scenes: usize,
+    rows: usize,
 }
 
 impl OutputFile {
     /// Opens the output file at `path`, reading and checking its header only.
     pub fn open(path: &Path) -> Result<Self, FileError> {
         let index = TensorIndex::open(path)?;
-        let scenes = index
+        let rows = index
             .entry("iterations")
             .and_then(|e| e.shape.first().copied())
             .ok_or_else(|| TensorProblem::new("iterations", "missing").in_file(index.label()))?;
-        Ok(Self { index, scenes })
+        Ok(Self { index, rows })
     }
 
-    /// The rows the file holds (the first dimension of `iterations`).
-    pub fn scenes(&self) -> usize {
-        self.scenes
-    }
-
-    /// The rows: one per agent.
+    /// The rows the file holds (the first dimension of `iterations`): one per agent.
     pub fn agents(&self) -> usize {
-        self.scenes
+        self.rows
     }
 
-    /// The output rows of the scenes `range`, checked as `RefineOutput::read` checks a file.
+    /// The output rows (agents) `range`, checked as `RefineOutput::read` checks a file.
     pub fn chunk(&self, range: Range<usize>) -> Result<RefineOutput, FileError> {
         let view = RowView {
             index: &self.index,
             label: format!(
-                "{} (scenes {}..{})",
+                "{} (rows {}..{})",
                 self.index.label(),
                 range.start,
                 range.end
@@ -289,12 +284,12 @@ impl OutputWriter {
     /// Appends the next chunk's output.
     pub fn append(&mut self, out: &RefineOutput) -> Result<(), FileError> {
         let sizes = (out.modes, out.steps, out.segments, out.max_iterations);
-        if sizes != self.sizes || self.written + out.scenes() > self.scenes {
+        if sizes != self.sizes || self.written + out.agents() > self.scenes {
             return Err(FileError::Write {
                 path: self.label.clone(),
                 reason: format!(
                     "a chunk of {} scenes with (K, T, N, I') = {sizes:?} does not fit an output of {} scenes with {:?} after {} written",
-                    out.scenes(),
+                    out.agents(),
                     self.scenes,
                     self.sizes,
                     self.written
@@ -311,7 +306,7 @@ impl OutputWriter {
         self.writer
             .write_rows("iterations", row, &i32s(&out.iterations))?;
         self.writer.write_rows("edges", row, &i32s(&out.edges))?;
-        self.written += out.scenes();
+        self.written += out.agents();
         Ok(())
     }
 

@@ -33,7 +33,7 @@ pub fn gpu_backend(weights: &Arc<Weights>) -> Option<GpuBackend> {
 
 /// GPU output against the CPU reference's: floats within tolerance, integers exact.
 pub fn assert_outputs_match(what: &str, got: &RefineOutput, want: &RefineOutput) {
-    let (s, k, t) = (want.scenes(), want.modes, want.steps);
+    let (s, k, t) = (want.agents(), want.modes, want.steps);
     let (n, i) = (want.segments, want.max_iterations);
     assert_eq!(
         got.iterations, want.iterations,

@@ -77,7 +77,7 @@ struct Seen {
 
 /// Walks the rounds of `out` and checks each against the rule; returns what happened.
 fn check_rounds(what: &str, policy: &Policy, out: &RefineOutput, st: &States) -> Seen {
-    let s = out.scenes();
+    let s = out.agents();
     let n = policy.max_iterations;
     let ran = |scene: usize| out.iterations[scene] as usize;
     let mut seen = Seen::default();

@@ -305,7 +305,7 @@ fn empty_batch_gives_a_valid_empty_output() {
     assert!(r.stdout.contains("refined 0 scenes"), "{}", r.stdout);
     let o = smartrefine::scene::RefineOutput::read(&out).unwrap();
     assert_eq!(
-        (o.scenes(), o.modes, o.steps, o.segments, o.max_iterations),
+        (o.agents(), o.modes, o.steps, o.segments, o.max_iterations),
         (0, 6, 30, 2, 5)
     );
 }

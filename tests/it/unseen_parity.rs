@@ -72,7 +72,7 @@ fn gpu_path_reproduces_unseen_official_outputs() {
         check("gpu", n, &got);
         // Retrieval decided exactly as on the CPU.
         let want = run(&mut FusedCpuBackend::new(weights), n);
-        let (s, i, k) = (want.scenes(), want.max_iterations, want.modes);
+        let (s, i, k) = (want.agents(), want.max_iterations, want.modes);
         assert_exact(
             &format!("gpu N={n} edges"),
             &got.edges,
