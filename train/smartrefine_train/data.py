@@ -1,6 +1,11 @@
 """Scene batches as PyTorch tensors: reading the engine's scene-batch safetensors layout
-(traj, embed, agent_origin, agent_heading, lane_*, lane_offsets, optional gt, gt_valid, prob),
-checking it, selecting sub-batches and iterating over shuffled mini-batches."""
+(traj, embed, agent_origin, agent_heading, lane_*, lane_offsets, optional agent_offsets, gt,
+gt_valid, prob), checking it, selecting sub-batches and iterating over shuffled mini-batches.
+
+A batch has S scenes and A agents (docs/formats.md): per-agent tensors have A rows, lane points
+are stored once per scene (`lane_offsets` [S + 1]), and `agent_offsets` [S + 1] gives each scene
+its agents; without it every scene has one agent (A = S). For historical reasons `scenes` is the
+row count (A); `scene_count` is S."""
 
 from __future__ import annotations
 
@@ -34,10 +39,50 @@ class SceneBatch:
     gt: Optional[torch.Tensor] = None  # [S, T, 2] agent frame
     gt_valid: Optional[torch.Tensor] = None  # [S, T] bool
     prob: Optional[torch.Tensor] = None  # [S, K]
+    # [S + 1] int64: scene s owns agent rows agent_offsets[s] .. agent_offsets[s + 1]; None: one
+    # agent per scene (every row its own scene).
+    agent_offsets: Optional[torch.Tensor] = None
 
     @property
     def scenes(self) -> int:
+        """Rows of the per-agent tensors: the agents A (= the scenes of a one-agent batch)."""
         return int(self.traj.shape[0])
+
+    @property
+    def agents(self) -> int:
+        return int(self.traj.shape[0])
+
+    @property
+    def scene_count(self) -> int:
+        """S, the scenes (each with its lane points and one or more agents)."""
+        return self.agents if self.agent_offsets is None else int(self.agent_offsets.shape[0]) - 1
+
+    @property
+    def agent_scene(self) -> torch.Tensor:
+        """Scene index of every agent row [A]."""
+        if self.agent_offsets is None:
+            return torch.arange(self.agents)
+        return torch.repeat_interleave(torch.arange(self.scene_count), self.agent_offsets[1:] - self.agent_offsets[:-1])
+
+    def offsets_of_agents(self) -> torch.Tensor:
+        """`agent_offsets`, or 0..A for a one-agent batch."""
+        return torch.arange(self.agents + 1) if self.agent_offsets is None else self.agent_offsets
+
+    def per_agent(self) -> "SceneBatch":
+        """The same agents as a one-agent-per-scene batch: each agent gets its own copy of its
+        scene's lane points (what the per-agent model retrieves from). A one-agent batch is
+        returned as it is."""
+        if self.agent_offsets is None:
+            return self
+        sizes = (self.lane_offsets[1:] - self.lane_offsets[:-1])[self.agent_scene]
+        lane = _ranges(self.lane_offsets[:-1][self.agent_scene], sizes)
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name in out:
+            if name.startswith("lane_") and name != "lane_offsets":
+                out[name] = out[name][lane]
+        out["lane_offsets"] = torch.cat((torch.zeros(1, dtype=torch.long), torch.cumsum(sizes, 0)))
+        out["agent_offsets"] = None
+        return SceneBatch(**out)
 
     @property
     def modes(self) -> int:
@@ -51,7 +96,7 @@ class SceneBatch:
     def lane_scene(self) -> torch.Tensor:
         """Scene index of every lane point [L]."""
         sizes = self.lane_offsets[1:] - self.lane_offsets[:-1]
-        return torch.repeat_interleave(torch.arange(self.scenes), sizes)
+        return torch.repeat_interleave(torch.arange(self.scene_count), sizes)
 
     def valid_mask(self) -> torch.Tensor:
         """`gt_valid` as bool [S, T], all steps valid when absent."""
@@ -68,26 +113,33 @@ class SceneBatch:
         return replace(self, **changes)
 
     def select(self, indices) -> "SceneBatch":
-        """A batch of the scenes `indices` (in that order), lane points re-packed."""
+        """A batch of the scenes `indices` (in that order) with all their agents, lane points
+        re-packed."""
         idx = torch.as_tensor(indices, dtype=torch.long).reshape(-1)
-        if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= self.scenes):
-            raise IndexError(f"scene index out of range 0..{self.scenes}")
+        if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= self.scene_count):
+            raise IndexError(f"scene index out of range 0..{self.scene_count}")
         starts, ends = self.lane_offsets[idx], self.lane_offsets[idx + 1]
         sizes = ends - starts
         offsets = torch.zeros(idx.numel() + 1, dtype=torch.long)
         offsets[1:] = torch.cumsum(sizes, 0)
-        owner = torch.repeat_interleave(torch.arange(idx.numel()), sizes)
-        lane = starts[owner] + torch.arange(int(offsets[-1])) - offsets[:-1][owner]
+        lane = _ranges(starts, sizes)
+        agent_offsets = None
+        rows = idx
+        if self.agent_offsets is not None:
+            first, counts = self.agent_offsets[idx], self.agent_offsets[idx + 1] - self.agent_offsets[idx]
+            rows = _ranges(first, counts)
+            agent_offsets = torch.cat((torch.zeros(1, dtype=torch.long), torch.cumsum(counts, 0)))
         out = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            if value is None or f.name == "lane_offsets":
+            if value is None or f.name in ("lane_offsets", "agent_offsets"):
                 out[f.name] = value
             elif f.name.startswith("lane_"):
                 out[f.name] = value[lane]
             else:
-                out[f.name] = value[idx]
+                out[f.name] = value[rows]
         out["lane_offsets"] = offsets
+        out["agent_offsets"] = agent_offsets
         return SceneBatch(**out)
 
     def minibatches(
@@ -97,9 +149,18 @@ class SceneBatch:
         from the `start`-th sub-batch on (the order is drawn in full either way)."""
         if batch_size < 1:
             raise ValueError("batch_size must be at least 1")
-        order = torch.randperm(self.scenes, generator=generator) if shuffle else torch.arange(self.scenes)
-        for start in range(start * batch_size, self.scenes, batch_size):
+        count = self.scene_count
+        order = torch.randperm(count, generator=generator) if shuffle else torch.arange(count)
+        for start in range(start * batch_size, count, batch_size):
             yield self.select(order[start : start + batch_size])
+
+
+def _ranges(starts: torch.Tensor, sizes: torch.Tensor) -> torch.Tensor:
+    """The indices starts[i] .. starts[i] + sizes[i] of every i, concatenated."""
+    total = int(sizes.sum()) if sizes.numel() else 0
+    first = torch.cumsum(sizes, 0) - sizes
+    owner = torch.repeat_interleave(torch.arange(sizes.shape[0]), sizes)
+    return starts[owner] + torch.arange(total) - first[owner]
 
 
 def load_scenes(path: str | Path) -> SceneBatch:
@@ -160,7 +221,14 @@ def _checked_batch(path: Path, names: set, get) -> SceneBatch:
         if lanes and int(flag.max()) >= values:
             fail(name, f"holds {int(flag.max())}, expected values below {values}")
         batch[name] = flag
-    offsets = shaped("lane_offsets", (torch.int64, torch.int32), (s + 1,)).long()
+    scene_count = s
+    if "agent_offsets" in names:
+        agents = tensor("agent_offsets", (torch.int64, torch.int32), 1).long()
+        if agents.shape[0] < 2 or int(agents[0]) != 0 or int(agents[-1]) != s or bool((agents[1:] <= agents[:-1]).any()):
+            fail("agent_offsets", f"must rise strictly from 0 to A = {s} (every scene at least one agent)")
+        batch["agent_offsets"] = agents
+        scene_count = int(agents.shape[0]) - 1
+    offsets = shaped("lane_offsets", (torch.int64, torch.int32), (scene_count + 1,)).long()
     if int(offsets[0]) != 0 or int(offsets[-1]) != lanes or bool((offsets[1:] < offsets[:-1]).any()):
         fail("lane_offsets", f"must rise from 0 to L = {lanes}")
     batch["lane_offsets"] = offsets

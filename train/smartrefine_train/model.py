@@ -204,6 +204,9 @@ class RefineOutput:
     # The query state of every mode after 0..I iterations (mode-major rows [K * S, 64],
     # detached): what the score GRU reads.
     states: list = field(default_factory=list)
+    # The joint model only (docs/joint.md): t* of every ordered pair, [I, N, K, P] (see
+    # `joint.pair_list` for the pair order); None for the per-agent model.
+    closest: torch.Tensor | None = None
 
 
 class RefinementModel(nn.Module):
@@ -259,12 +262,26 @@ class RefinementModel(nn.Module):
         if k < 1 or s < 1:
             raise ValueError("scene batch has no scenes or no modes")
 
+    def interaction(self, scenes: SceneBatch):
+        """What the segment blocks' interaction step needs of a batch (the joint model's pairs);
+        None: the per-agent model has no interaction step."""
+        return None
+
+    def interact(self, segment: int, x, scene_traj, origin, rotation, context, closest: list):
+        """The interaction step before segment block `segment` (docs/joint.md); the per-agent
+        model has none."""
+        return x
+
     def forward(self, scenes: SceneBatch, iterations: int | None = None) -> RefineOutput:
         c = self.config
         iterations = c.iterations if iterations is None else iterations
         if not 0 <= iterations <= c.iterations:
             raise ValueError(f"iterations = {iterations}; the model has position embeddings for 0..{c.iterations}")
         self.check_batch(scenes)
+        context = self.interaction(scenes)
+        # Each agent retrieves from its own scene's lane points: a multi-agent batch becomes one
+        # agent per row, each with a copy of its scene's lanes (rows and outputs stay per agent).
+        scenes = scenes.per_agent()
         s, k, t = scenes.scenes, scenes.modes, scenes.steps
         rows = s * k
         out = RefineOutput()
@@ -285,14 +302,14 @@ class RefinementModel(nn.Module):
 
         traj = _to_rows(scenes.traj).detach()
         out.trajs.append(scenes.traj.detach())
-        edge_counts = []
+        edge_counts, closest_all = [], []
         for it in range(iterations):
             scene_traj = torch.bmm(traj, to_scene) + origin.unsqueeze(1)
             prefix = torch.cat((traj.new_zeros(rows, 1, 2), traj[:, :-1]), dim=1)
             length = torch.norm(traj - prefix, dim=-1).sum(-1)
             radius = (length * c.radius_factor(it)).clamp(min=c.r_lo, max=c.r_hi)
             pos = self.pos_embed[it + 1]
-            locs, scales, counts = [], [], []
+            locs, scales, counts, closest = [], [], [], []
             for seg, block in enumerate(self.target_al_encoder):
                 end = c.segment_end(seg)
                 anchor, before = scene_traj[:, end], scene_traj[:, end - 1]
@@ -302,6 +319,8 @@ class RefinementModel(nn.Module):
                 counts.append(_to_scenes(edges.counts(rows), s))
                 theta = torch.atan2(anchor[:, 1:2] - before[:, 1:2], anchor[:, 0:1] - before[:, 0:1])
                 rotation = _rotation(theta.squeeze(-1))
+                if context is not None:
+                    x = self.interact(seg, x, scene_traj, origin, rotation, context, closest)
                 x = block(x, scenes.lane_vectors, lane_kind, edges, origin - anchor, rotation)
                 loc, scale = self.refine_decoder[0](x + pos)
                 locs.append(loc)
@@ -314,6 +333,8 @@ class RefinementModel(nn.Module):
             out.scores.append(_to_scenes(score_head(gru(sequence)[0][-1] + pos), s))
             history.append(x.detach())
             edge_counts.append(torch.stack(counts, dim=1))
+            if closest:
+                closest_all.append(torch.stack(closest))
             x = x.detach()
             traj = traj + loc.detach()
             out.trajs.append(_to_scenes(traj, s))
@@ -322,4 +343,6 @@ class RefinementModel(nn.Module):
             out.edges = torch.stack(edge_counts, dim=1)
         else:
             out.edges = torch.zeros(s, 0, c.segments, k, dtype=torch.long)
+        if context is not None:
+            out.closest = torch.stack(closest_all) if closest_all else None
         return out

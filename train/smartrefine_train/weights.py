@@ -47,7 +47,16 @@ def read_safetensors(path: str | Path) -> tuple[dict, dict]:
 
 
 def load_model(path: str | Path, **overrides) -> RefinementModel:
+    """The model of a weight file: the joint model (`joint.JointModel`) for metadata
+    `model = joint`, else the official one."""
     state, metadata = read_safetensors(path)
+    if metadata.get("model") == "joint" and not overrides:
+        from .joint import joint_from_state
+
+        try:
+            return joint_from_state(state, metadata)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from e
     try:
         return model_from_state(state, metadata, **overrides)
     except ValueError as e:
