@@ -166,9 +166,15 @@ def evaluate_files(args) -> None:
         metrics = score(model, scenes, iterations=args.iterations)
         results.setdefault("backbone", metrics["backbone"])
         results[Path(path).name] = metrics["refined"]
+        if args.ablate and isinstance(model, JointModel):
+            # The same weights without the interaction: what the fine-tuning alone gives.
+            with torch.no_grad():
+                for block in model.interact_encoder:
+                    block.out_proj.weight.zero_()
+            results[Path(path).name + " (out_proj = 0)"] = score(model, scenes, iterations=args.iterations)["refined"]
     print(f"{scenes.scene_count} scenes, {scenes.agents} agents ({args.scenes})")
     for name, m in results.items():
-        print(f"  {name:28s} {_line(m)}")
+        print(f"  {name:44s} {_line(m)}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
 
@@ -203,6 +209,7 @@ def main(argv=None) -> None:
     e.add_argument("--limit", type=int, default=0, help="only the first this many scenes")
     e.add_argument("--threads", type=int, default=1)
     e.add_argument("--json", default=None)
+    e.add_argument("--ablate", action="store_true", help="also score each joint file with its interaction zeroed")
     x = sub.add_parser("export")
     x.add_argument("--checkpoint", required=True)
     x.add_argument("--out", required=True)
