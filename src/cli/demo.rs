@@ -6,12 +6,14 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use clap::Args;
+use smartrefine::data::av2::Agents;
 use smartrefine::data::backbone::Backbone;
 use smartrefine::data::synth::{AgentCount, SynthConfig};
 use smartrefine::demo::{
-    AgentsDemoOptions, Av2DemoOptions, DemoOptions, HIGH, LOW, Provenance, TableStyle, provenance,
-    render_agents_table, render_calibration, render_cohorts, render_curves, render_table,
-    render_transitions, run as run_demo, run_agents, run_av2,
+    AgentsDemoOptions, AgentsReport, Av2AgentsOptions, Av2DemoOptions, DemoOptions, HIGH, LOW,
+    Provenance, TableStyle, provenance, render_agents_table, render_calibration, render_cohorts,
+    render_curves, render_table, render_transitions, run as run_demo, run_agents, run_av2,
+    run_av2_agents,
 };
 use smartrefine::engine::Device;
 use smartrefine::schedule::{
@@ -30,8 +32,10 @@ pub struct DemoArgs {
     #[arg(long)]
     scenes: Option<usize>,
     /// Multi-agent scenes: N interacting agents per synthetic scene (or a range, 1-12), each
-    /// refined; the table adds the joint metrics (worlds, collisions). With --av2: `scored`
-    /// refines every scored track of each scenario, `focal` (the default) the focal track.
+    /// refined; the table adds the joint metrics (worlds, collisions). With --av2 it says which
+    /// agents of each real scenario: `focal` (the default) its focal track, `scored` every
+    /// scored track valid at the present over the scenario's one map (a count is an error
+    /// there, as `focal` or `scored` is without --av2).
     #[arg(long)]
     agents: Option<String>,
     /// Seed of the scene set.
@@ -83,7 +87,9 @@ pub struct DemoArgs {
     pictures: usize,
     /// Run on real Argoverse 2 scenes instead: a scenario folder (scenario_<id>.parquet and
     /// log_map_archive_<id>.json) or a folder of them. Implies the av2 horizon; draws every
-    /// scene; the first --threshold (default 0.5) is the adaptive run's.
+    /// scene; the first --threshold (default 0.5) is the adaptive run's. With --agents scored:
+    /// every scored agent of each scenario, the multi-agent table (joint metrics, collisions)
+    /// and one picture per scenario.
     #[arg(long)]
     av2: Option<PathBuf>,
     /// Print the tables as Markdown (for documents) instead of aligned text.
@@ -155,18 +161,29 @@ fn trained_note(weights: &Path, scenes: &str) -> Result<String> {
 
 pub fn run(args: DemoArgs) -> Result<()> {
     if let Some(dir) = args.av2.clone() {
-        return run_av2_demo(&args, dir);
+        return match args.agents.as_deref().map(str::parse::<Agents>) {
+            None | Some(Ok(Agents::Focal)) => run_av2_demo(&args, dir),
+            Some(Ok(Agents::Scored)) => run_av2_agents_demo(&args, dir),
+            Some(Err(_)) => Err(Error::Input(format!(
+                "--av2 takes --agents focal or scored (a real scenario's agents are its own), not \
+                 `{}`; a count of agents makes synthetic scenes, without --av2",
+                args.agents.as_deref().unwrap_or_default()
+            ))),
+        };
     }
     if let Some(agents) = &args.agents {
+        if agents.parse::<Agents>().is_ok() {
+            return Err(Error::Input(format!(
+                "--agents {agents} chooses the agents of real scenarios: add --av2 DIR (synthetic \
+                 scenes take a count, --agents 8 or 1-12)"
+            )));
+        }
         let count: AgentCount = agents
             .parse()
             .map_err(|e| Error::Input(format!("--agents {e}")))?;
         return run_agents_demo(&args, count);
     }
-    let weights = args
-        .weights
-        .clone()
-        .unwrap_or_else(|| default_weights(args.config, args.backbone));
+    let weights = weights(&args, args.config);
     let options = DemoOptions {
         config: args.config,
         scenes: args.scenes.unwrap_or(3000),
@@ -184,19 +201,15 @@ pub fn run(args: DemoArgs) -> Result<()> {
         progress: std::io::stderr().is_terminal(),
     };
     let (_, provenance) = smartrefine::demo::preflight(&options)?;
-    println!(
-        "smartrefine demo: {} synthetic {} scenes (seed {}, {} backbone), weights {}",
-        options.scenes,
+    announce(
+        &args,
         args.config,
-        args.seed,
-        args.backbone,
-        weights.display()
-    );
-    provenance_note(
-        provenance,
         &weights,
-        args.config,
-        args.backbone,
+        &format!(
+            "{} synthetic {} scenes (seed {}, {} backbone)",
+            options.scenes, args.config, args.seed, args.backbone
+        ),
+        provenance,
         "This demo's scenes come from another seed.",
     )?;
     let report = run_demo(&options)?;
@@ -313,12 +326,30 @@ fn provenance_note(
     Ok(())
 }
 
+/// `weights/...` for `config`: `--weights`, else the shipped default for the backbone.
+fn weights(args: &DemoArgs, config: SynthConfig) -> PathBuf {
+    args.weights
+        .clone()
+        .unwrap_or_else(|| default_weights(config, args.backbone))
+}
+
+/// The demo's first line (`what` it runs, then the weights) and what the weights' provenance
+/// means for the numbers that follow (`scenes`: where this run's scenes come from).
+fn announce(
+    args: &DemoArgs,
+    config: SynthConfig,
+    weights: &Path,
+    what: &str,
+    provenance: Provenance,
+    scenes: &str,
+) -> Result<()> {
+    println!("smartrefine demo: {what}, weights {}", weights.display());
+    provenance_note(provenance, weights, config, args.backbone, scenes)
+}
+
 /// `demo --agents N`: multi-agent synthetic scenes, per-agent and joint metrics, pictures.
 fn run_agents_demo(args: &DemoArgs, agents: AgentCount) -> Result<()> {
-    let weights = args
-        .weights
-        .clone()
-        .unwrap_or_else(|| default_weights(args.config, args.backbone));
+    let weights = weights(args, args.config);
     let options = AgentsDemoOptions {
         config: args.config,
         scenes: args.scenes.unwrap_or(300),
@@ -330,30 +361,31 @@ fn run_agents_demo(args: &DemoArgs, agents: AgentCount) -> Result<()> {
         out_dir: args.out.clone(),
         pictures: args.pictures,
     };
-    println!(
-        "smartrefine demo: {} synthetic {} scenes of {agents} interacting agents (seed {}, {} \
-         backbone), weights {}",
-        options.scenes,
+    announce(
+        args,
         args.config,
-        args.seed,
-        args.backbone,
-        weights.display()
-    );
-    provenance_note(
-        provenance(&weights)?,
         &weights,
-        args.config,
-        args.backbone,
+        &format!(
+            "{} synthetic {} scenes of {agents} interacting agents (seed {}, {} backbone)",
+            options.scenes, args.config, args.seed, args.backbone
+        ),
+        provenance(&weights)?,
         "This demo's scenes come from another seed.",
     )?;
     let report = run_agents(&options)?;
+    print_agents_report(&report, args.table_style());
+    Ok(())
+}
+
+/// The multi-agent table, its legend and the pictures.
+fn print_agents_report(report: &AgentsReport, style: TableStyle) {
     println!("device: {}", report.device);
     println!(
         "{} scenes, {} agents; every agent refined with the model as it is (its own quality \
          score decides for it)\n",
         report.scenes, report.agents
     );
-    print!("{}", render_agents_table(&report, args.table_style()));
+    print!("{}", render_agents_table(report, style));
     println!(
         "\nminADE, minFDE, MR: per agent, averaged over agents. avgMinADE, avgMinFDE, actorMR: \
          over each scene's K worlds\n(world k = every agent's mode k; the best world by mean FDE), \
@@ -363,16 +395,79 @@ fn run_agents_demo(args: &DemoArgs, agents: AgentCount) -> Result<()> {
     for p in &report.pictures {
         println!("wrote {}", p.display());
     }
+}
+
+/// `demo --av2 DIR --agents scored`: every scored agent of real scenarios, one picture each.
+fn run_av2_agents_demo(args: &DemoArgs, input: PathBuf) -> Result<()> {
+    let config = SynthConfig::AV2;
+    let weights = weights(args, config);
+    announce(
+        args,
+        config,
+        &weights,
+        &format!(
+            "every scored agent of the Argoverse 2 scenarios in {} ({} backbone)",
+            input.display(),
+            args.backbone
+        ),
+        provenance(&weights)?,
+        "The scenes below are real Argoverse 2 scenes.",
+    )?;
+    let run = run_av2_agents(&Av2AgentsOptions {
+        input,
+        backbone: args.backbone,
+        weights: weights.clone(),
+        device: args.device,
+        out_dir: args.out.clone(),
+    })?;
+    for (_, reason) in &run.skipped {
+        eprintln!("skipped: {reason}");
+    }
+    println!(
+        "{:<36}  {:<10}  {:>6}  {:>6}  {:>8}  {:>5}  {:>8}  agents",
+        "scenario", "city", "scored", "future", "left out", "lanes", "points"
+    );
+    for s in &run.scenes {
+        let mut types: Vec<(String, usize)> = Vec::new();
+        for t in &s.object_types {
+            match types.iter_mut().find(|(name, _)| name == t) {
+                Some((_, n)) => *n += 1,
+                None => types.push((t.clone(), 1)),
+            }
+        }
+        let types: Vec<String> = types.iter().map(|(t, n)| format!("{n} {t}")).collect();
+        println!(
+            "{:<36}  {:<10}  {:>6}  {:>6}  {:>8}  {:>5}  {:>8}  {}",
+            s.scenario_id,
+            s.city,
+            s.object_types.len(),
+            s.with_future,
+            s.left_out,
+            s.lane_segments,
+            s.lane_points,
+            types.join(", ")
+        );
+    }
+    println!(
+        "\nscored: the focal track and every scored track valid at step 49, each refined as an \
+         agent of its scenario;\nfuture: those with a future in the file (only they are scored); \
+         left out: scored tracks without step 49;\nlanes, points: the lane segments within 150 m \
+         of any agent and their centerline points, stored once per scene.\n"
+    );
+    print_agents_report(&run.report, args.table_style());
+    if !run.skipped.is_empty() {
+        println!(
+            "\n{} scenario folder(s) skipped (reasons on standard error)",
+            run.skipped.len()
+        );
+    }
     Ok(())
 }
 
 /// `demo --av2 DIR`: real scenes, one picture each.
 fn run_av2_demo(args: &DemoArgs, input: PathBuf) -> Result<()> {
     let config = SynthConfig::AV2;
-    let weights = args
-        .weights
-        .clone()
-        .unwrap_or_else(|| default_weights(config, args.backbone));
+    let weights = weights(args, config);
     let options = Av2DemoOptions {
         input: input.clone(),
         backbone: args.backbone,
@@ -381,17 +476,16 @@ fn run_av2_demo(args: &DemoArgs, input: PathBuf) -> Result<()> {
         threshold: args.threshold.first().copied().unwrap_or(0.5),
         out_dir: args.out.clone(),
     };
-    println!(
-        "smartrefine demo: Argoverse 2 scenes from {} ({} backbone), weights {}",
-        input.display(),
-        args.backbone,
-        weights.display()
-    );
-    provenance_note(
-        provenance(&weights)?,
-        &weights,
+    announce(
+        args,
         config,
-        args.backbone,
+        &weights,
+        &format!(
+            "Argoverse 2 scenes from {} ({} backbone)",
+            input.display(),
+            args.backbone
+        ),
+        provenance(&weights)?,
         "The scenes below are real Argoverse 2 scenes.",
     )?;
     let report = run_av2(&options)?;

@@ -63,7 +63,6 @@ pub struct AgentsReport {
 /// Runs the demo on `options.scenes` synthetic multi-agent scenes.
 pub fn run_agents(options: &AgentsDemoOptions) -> Result<AgentsReport> {
     let weights = Weights::load(&options.weights)?;
-    let iterations = weights.config.iterations;
     let set = traffic_set(
         options.config,
         options.scenes,
@@ -76,7 +75,35 @@ pub fn run_agents(options: &AgentsDemoOptions) -> Result<AgentsReport> {
     batch
         .check_model(&weights.config)
         .map_err(|p| crate::Error::input("demo scenes", p))?;
-    let mut engine = Engine::new(weights, options.device)?;
+    let pictures = Pictures {
+        out_dir: &options.out_dir,
+        count: options.pictures,
+        name: &|s| format!("agents-scene-{s:04}"),
+        caption: &|s| format!("scene {s}"),
+    };
+    refine_agents(batch, Engine::new(weights, options.device)?, &pictures)
+}
+
+/// Which scene pictures a multi-agent run draws, where, and under which names.
+pub(crate) struct Pictures<'a> {
+    pub out_dir: &'a Path,
+    /// Scenes to draw, those with the most agents first.
+    pub count: usize,
+    /// Scene `s`'s file name, without `.svg`.
+    pub name: &'a dyn Fn(usize) -> String,
+    /// What the caption calls scene `s`.
+    pub caption: &'a dyn Fn(usize) -> String,
+}
+
+/// The backbone row, then fixed, adaptive and budget runs of `engine` on the multi-agent `batch`
+/// (already checked against the engine's model), scored per agent and jointly; draws the
+/// adaptive run's scenes.
+pub(crate) fn refine_agents(
+    batch: &SceneBatch,
+    mut engine: Engine,
+    pictures: &Pictures,
+) -> Result<AgentsReport> {
+    let iterations = engine.config().iterations;
     let mut rows = vec![score("backbone", batch, &batch.traj, None, 0.0, None)?];
     let runs = [
         (
@@ -112,19 +139,19 @@ pub fn run_agents(options: &AgentsDemoOptions) -> Result<AgentsReport> {
             adaptive = Some(out);
         }
     }
-    std::fs::create_dir_all(&options.out_dir).map_err(|e| FileError::WriteIo {
-        path: options.out_dir.display().to_string(),
+    std::fs::create_dir_all(pictures.out_dir).map_err(|e| FileError::WriteIo {
+        path: pictures.out_dir.display().to_string(),
         source: e,
     })?;
-    let mut pictures = Vec::new();
+    let mut drawn = Vec::new();
     if let Some(out) = &adaptive {
         // The scenes with the most agents make the clearest pictures.
         let mut order: Vec<usize> = (0..batch.scenes()).collect();
         order.sort_by_key(|&s| std::cmp::Reverse(batch.agent_range(s).len()));
-        for &s in order.iter().take(options.pictures) {
-            let path = options.out_dir.join(format!("agents-scene-{s:04}.svg"));
-            draw_world(&path, batch, out, s)?;
-            pictures.push(path);
+        for &s in order.iter().take(pictures.count) {
+            let path = pictures.out_dir.join(format!("{}.svg", (pictures.name)(s)));
+            draw_world(&path, batch, out, s, &(pictures.caption)(s))?;
+            drawn.push(path);
         }
     }
     Ok(AgentsReport {
@@ -132,7 +159,7 @@ pub fn run_agents(options: &AgentsDemoOptions) -> Result<AgentsReport> {
         agents: batch.agents(),
         device: engine.describe(),
         rows,
-        pictures,
+        pictures: drawn,
     })
 }
 
@@ -217,9 +244,16 @@ fn to_scene(batch: &SceneBatch, a: usize, points: &[f32]) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Scene `s`: its lanes, and per agent (one colour each) its history, ground truth (dashed
-/// black) and every refined mode, the best world's drawn bold.
-pub fn draw_world(path: &Path, batch: &SceneBatch, out: &RefineOutput, s: usize) -> Result<()> {
+/// Scene `s` (`name` in the caption): its lanes, and per agent (one colour each) its history (a
+/// wide pale band, a dot now), ground truth (dashed black) and every refined mode, the best
+/// world's drawn bold; a legend.
+pub fn draw_world(
+    path: &Path,
+    batch: &SceneBatch,
+    out: &RefineOutput,
+    s: usize,
+    name: &str,
+) -> Result<()> {
     let fail = |e: DrawingAreaErrorKind<std::io::Error>| FileError::Write {
         path: path.display().to_string(),
         reason: e.to_string(),
@@ -292,7 +326,7 @@ pub fn draw_world(path: &Path, batch: &SceneBatch, out: &RefineOutput, s: usize)
     let root = SVGBackend::new(path, (820, 860)).into_drawing_area();
     root.fill(&WHITE).map_err(fail)?;
     let caption = format!(
-        "scene {s}: {} agents, adaptive refinement{}",
+        "{name}: {} agents, adaptive refinement{}",
         agents.len(),
         world.map_or(String::new(), |w| format!("; bold: world {w}, the best"))
     );
@@ -326,6 +360,8 @@ pub fn draw_world(path: &Path, batch: &SceneBatch, out: &RefineOutput, s: usize)
     }
     for (i, history, truth, modes) in &tracks {
         let color = PALETTE[i % PALETTE.len()];
+        // The first agent's series carry the legend's entries (in its colour).
+        let legend = *i == 0;
         for (m, mode) in modes.iter().enumerate() {
             let bold = world == Some(m);
             let style = if bold {
@@ -334,32 +370,59 @@ pub fn draw_world(path: &Path, batch: &SceneBatch, out: &RefineOutput, s: usize)
                 color.mix(0.35).stroke_width(1)
             };
             let start = history.last().copied();
-            chart
+            let series = chart
                 .draw_series(LineSeries::new(
                     start.into_iter().chain(mode.iter().copied()),
                     style,
                 ))
                 .map_err(fail)?;
+            if legend && (bold || (world.is_none() && m == 0)) {
+                let label = if bold {
+                    "refined modes (bold: the best world)"
+                } else {
+                    "refined modes"
+                };
+                series
+                    .label(label)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+            }
         }
         if !truth.is_empty() {
             let start = history.last().copied();
             let line: Vec<(f64, f64)> = start.into_iter().chain(truth.iter().copied()).collect();
-            chart
+            let series = chart
                 .draw_series(DashedLineSeries::new(line, 4, 3, BLACK.stroke_width(1)))
                 .map_err(fail)?;
+            if legend {
+                series.label("ground truth (dashed)").legend(|(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(1))
+                });
+            }
         }
-        chart
-            .draw_series(LineSeries::new(
-                history.iter().copied(),
-                color.stroke_width(4),
-            ))
+        // The past as a wide pale band, so that it does not read as a prediction.
+        let band = color.mix(0.45).stroke_width(7);
+        let series = chart
+            .draw_series(LineSeries::new(history.iter().copied(), band))
             .map_err(fail)?;
+        if legend && !history.is_empty() {
+            series
+                .label("history (dot: now)")
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], band));
+        }
         if let Some(&now) = history.last() {
             chart
                 .draw_series(std::iter::once(Circle::new(now, 4, color.filled())))
                 .map_err(fail)?;
         }
     }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(fail)?;
     root.present().map_err(fail)?;
     Ok(())
 }

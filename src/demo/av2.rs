@@ -4,7 +4,7 @@
 //! with the other agents, the focal history, the ground truth and the proposals before and
 //! after refinement.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use super::plots::{ScenePicture, draw_scene, iterations_note};
@@ -67,14 +67,7 @@ pub struct Av2DemoReport {
 pub fn run_av2(options: &Av2DemoOptions) -> Result<Av2DemoReport> {
     let provenance = provenance(&options.weights)?;
     let weights = Weights::load(&options.weights)?;
-    if weights.config.future_steps != FUTURE_STEPS {
-        return Err(Error::Input(format!(
-            "{}: the weights predict T = {} steps, Argoverse 2 needs T = {FUTURE_STEPS}; pass av2 \
-             weights",
-            options.weights.display(),
-            weights.config.future_steps
-        )));
-    }
+    check_av2_weights(&weights, &options.weights)?;
     let iterations = weights.config.iterations;
     let mut engine = Engine::new(weights, options.device)?;
 
@@ -200,6 +193,19 @@ pub fn run_av2(options: &Av2DemoOptions) -> Result<Av2DemoReport> {
     })
 }
 
+/// An error unless `weights` (read from `path`) predict Argoverse 2's horizon.
+pub(super) fn check_av2_weights(weights: &Weights, path: &Path) -> Result<()> {
+    if weights.config.future_steps != FUTURE_STEPS {
+        return Err(Error::Input(format!(
+            "{}: the weights predict T = {} steps, Argoverse 2 needs T = {FUTURE_STEPS}; pass av2 \
+             weights",
+            path.display(),
+            weights.config.future_steps
+        )));
+    }
+    Ok(())
+}
+
 /// The map near the agent and the other agents' past, in the scene's agent frame.
 fn add_map_and_agents(picture: &mut ScenePicture, scenario: &Av2Scenario) {
     let scene = &scenario.scene;
@@ -245,7 +251,7 @@ fn add_map_and_agents(picture: &mut ScenePicture, scenario: &Av2Scenario) {
 }
 
 /// `id` with anything but letters, digits, '-' and '_' replaced, for file names.
-fn file_safe(id: &str) -> String {
+pub(super) fn file_safe(id: &str) -> String {
     id.chars()
         .map(|c| {
             if c.is_ascii_alphanumeric() || c == '-' || c == '_' {

@@ -3,11 +3,13 @@
 //! several thresholds, compute budgets), scored, costed and drawn.
 //!
 //! `table` formats the results, `curves` and `cohorts` hold the data of the paper's Figs. 4 and
-//! 5, `figures` draws them, `plots` draws the scenes, `av2` runs real Argoverse 2 scenes; this
+//! 5, `figures` draws them, `plots` draws the scenes, `av2` runs real Argoverse 2 scenes
+//! (`av2_agents` every scored agent of them, `agents` synthetic multi-agent scenes); this
 //! file runs the synthetic experiment.
 
 mod agents;
 mod av2;
+mod av2_agents;
 mod calibration;
 mod cohorts;
 mod curves;
@@ -37,6 +39,7 @@ use crate::tensor_file::{FileError, TensorFile};
 
 pub use agents::{AgentsDemoOptions, AgentsReport, AgentsRow, render_agents_table, run_agents};
 pub use av2::{Av2DemoOptions, Av2DemoReport, Av2SceneReport, run_av2};
+pub use av2_agents::{Av2AgentsOptions, Av2AgentsReport, Av2AgentsScene, run_av2_agents};
 pub use calibration::{
     Calibration, ReliabilityBin, StateCalibration, calibration, draw_calibration,
     render_calibration,

@@ -2,7 +2,7 @@
 //! `refine` take as it is, and `demo` prints its tables and writes every picture; the demo's
 //! Fig. 4 points for capped adaptive runs equal real capped runs.
 
-use crate::common::{refine_on_cpu, scratch, smartrefine};
+use crate::common::{refine_on_cpu, repo, scratch, smartrefine};
 
 use std::path::PathBuf;
 
@@ -249,5 +249,64 @@ fn demo_says_when_the_weights_are_untrained() {
         out.lines().any(|l| l.starts_with("| fixed 5 ")),
         "--markdown prints Markdown rows:\n{out}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `demo --av2 DIR --agents scored`: every scored agent of the two shared scenarios, the
+/// multi-agent table and one picture per scenario; `--agents` takes a count only for synthetic
+/// scenes and `focal` / `scored` only with `--av2`.
+#[test]
+fn demo_refines_every_scored_agent_of_real_scenarios() {
+    let dir = scratch("demo-av2-agents");
+    let av2 = repo("tests/data/av2");
+    let av2 = av2.to_str().unwrap();
+    let out_dir = dir.to_str().unwrap();
+    let (ok, out, err) = smartrefine(&[
+        "demo", "--av2", av2, "--agents", "scored", "--device", "cpu", "--out", out_dir,
+    ]);
+    assert!(ok, "{out}\n{err}");
+    assert!(out.contains("2 scenes, 5 agents"), "{out}");
+    for line in [
+        "0a0a2bb7-c4f4-44cd-958a-9ee15cb34aca  pittsburgh       3       3",
+        "1 cyclist, 1 vehicle, 1 pedestrian",
+        "0a1e6f0a-1817-4a98-b02e-db8c9327d151  austin           2       2",
+    ] {
+        assert!(out.contains(line), "no `{line}` in\n{out}");
+    }
+    for run in [
+        "backbone",
+        "SmartRefine, fixed 5",
+        "SmartRefine, adaptive (default)",
+    ] {
+        let row = out.lines().find(|l| l.starts_with(run)).expect(run);
+        let numbers: Vec<f64> = row[run.len()..]
+            .split_whitespace()
+            .filter_map(|v| v.parse().ok())
+            .collect();
+        assert!(numbers.len() >= 8, "{row}");
+        assert!(
+            numbers[..7].iter().all(|v| v.is_finite() && *v >= 0.0),
+            "{row}"
+        );
+    }
+    for id in [
+        "0a0a2bb7-c4f4-44cd-958a-9ee15cb34aca",
+        "0a1e6f0a-1817-4a98-b02e-db8c9327d151",
+    ] {
+        let path = dir.join(format!("av2-agents-{id}.svg"));
+        assert!(out.contains(path.to_str().unwrap()), "{out}");
+        let svg = std::fs::read_to_string(&path).unwrap();
+        for label in ["history (dot: now)", "ground truth", "the best world"] {
+            assert!(svg.contains(label), "{id}: no `{label}` in the picture");
+        }
+    }
+    // The combinations that mean nothing are refused, saying what to pass.
+    let (ok, _, err) = smartrefine(&["demo", "--av2", av2, "--agents", "8", "--out", out_dir]);
+    assert!(
+        !ok && err.contains("--av2 takes --agents focal or scored"),
+        "{err}"
+    );
+    let (ok, _, err) = smartrefine(&["demo", "--agents", "scored", "--out", out_dir]);
+    assert!(!ok && err.contains("add --av2 DIR"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
