@@ -7,7 +7,7 @@ use std::process::Command;
 use std::sync::Arc;
 
 use smartrefine::model::Weights;
-use smartrefine::scene::{SceneBatch, read_batch};
+use smartrefine::scene::{RefineOutput, SceneBatch, read_batch};
 use smartrefine::tensor_file::TensorFile;
 
 /// Per-element tolerance against the official outputs: |err| <= ATOL + RTOL * |ref|.
@@ -293,4 +293,37 @@ pub fn grouped(batch: &SceneBatch, sizes: &[usize]) -> SceneBatch {
 /// The bits of every float (NaN equals NaN of the same bits): for bit-for-bit comparisons.
 pub fn bits(values: &[f32]) -> Vec<u32> {
     values.iter().map(|v| v.to_bits()).collect()
+}
+
+/// Two whole outputs equal bit for bit: every float by its bits, iterations and neighbour counts.
+pub fn assert_same(what: &str, a: &RefineOutput, b: &RefineOutput) {
+    assert_eq!(bits(&a.traj), bits(&b.traj), "{what}: traj");
+    assert_eq!(bits(&a.scale), bits(&b.scale), "{what}: scale");
+    assert_eq!(bits(&a.pi), bits(&b.pi), "{what}: pi");
+    assert_eq!(bits(&a.scores), bits(&b.scores), "{what}: scores");
+    assert_eq!(a.iterations, b.iterations, "{what}: iterations");
+    assert_eq!(a.edges, b.edges, "{what}: edges");
+}
+
+/// A fixed run's output against the official outputs of `case` (`<case>.expected`): floats
+/// within ATOL + RTOL * |ref|, neighbour counts exact; prints the largest errors.
+pub fn assert_official(what: &str, out: &RefineOutput, case: &str) {
+    let expected = Expected::load(case);
+    for (name, got) in [
+        ("traj", &out.traj),
+        ("scale", &out.scale),
+        ("pi", &out.pi),
+        ("scores", &out.scores),
+    ] {
+        let (shape, want) = expected.f32(name);
+        assert_close(&format!("{what} {name}"), got, &want, &shape, ATOL, RTOL);
+        eprintln!("{what} {name}: max |err| {:.3e}", max_abs_err(got, &want));
+    }
+    let shape = expected.file.shape("edges").expect("edges").to_vec();
+    assert_exact(
+        &format!("{what} edges"),
+        &out.edges,
+        &expected.i32("edges"),
+        &shape,
+    );
 }

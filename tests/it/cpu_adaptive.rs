@@ -46,7 +46,7 @@ fn expected_iterations(
 
 /// Checks every scene of `out` against the official state after its iteration count; returns
 /// the counts of (skipped, stopped early, ran to the end).
-fn check_against_official(
+pub(crate) fn check_against_official(
     case: &str,
     out: &RefineOutput,
     policy: &Policy,

@@ -1,14 +1,16 @@
 //! Multi-agent scene batches: agents that share their scene's map compute exactly what they
 //! compute as one-agent scenes with that map (bit for bit, on the CPU paths, fixed, adaptive and
 //! under a budget); files with `agent_offsets` round-trip and stream by whole scenes; a broken
-//! multi-agent batch is refused naming the tensor, by the engine and by the file reader.
+//! multi-agent batch is refused naming the tensor, by the engine and by the file reader; and the
+//! official model run agent by agent (tests/fixtures/agents) is reproduced.
 
-use crate::common::{bits, fixture, grouped, scenes, scratch};
+use crate::common::{assert_official, assert_same, fixture, grouped, scenes, scratch};
+use crate::cpu_adaptive::check_against_official;
 use smartrefine::Error;
 use smartrefine::engine::{Device, Engine};
 use smartrefine::model::Weights;
-use smartrefine::scene::{RefineOutput, SceneBatch, SceneFile, read_batch, write_batch};
-use smartrefine::schedule::Policy;
+use smartrefine::scene::{SceneBatch, SceneFile, read_batch, write_batch};
+use smartrefine::schedule::{Policy, ScoreReduce, StopRule};
 
 /// 32 agents of bench32 in scenes of 1 to 5 agents.
 const SIZES: [usize; 10] = [1, 3, 2, 5, 4, 1, 4, 3, 5, 4];
@@ -16,15 +18,6 @@ const SIZES: [usize; 10] = [1, 3, 2, 5, 4, 1, 4, 3, 5, 4];
 fn engine(device: Device) -> Engine {
     let weights = Weights::load(&fixture("bench32.weights.safetensors")).expect("weights");
     Engine::new(weights, device).expect("engine")
-}
-
-fn assert_same(what: &str, a: &RefineOutput, b: &RefineOutput) {
-    assert_eq!(bits(&a.traj), bits(&b.traj), "{what}: traj");
-    assert_eq!(bits(&a.scale), bits(&b.scale), "{what}: scale");
-    assert_eq!(bits(&a.pi), bits(&b.pi), "{what}: pi");
-    assert_eq!(bits(&a.scores), bits(&b.scores), "{what}: scores");
-    assert_eq!(a.iterations, b.iterations, "{what}: iterations");
-    assert_eq!(a.edges, b.edges, "{what}: edges");
 }
 
 #[test]
@@ -56,6 +49,35 @@ fn agents_sharing_a_map_equal_one_agent_scenes_on_every_cpu_path() {
                 );
             }
         }
+    }
+}
+
+/// The official model agent by agent (tests/fixtures/agents: scenes of 1, 3 and 6 agents over
+/// shared lanes, the official code run once per agent as a one-agent scene with its scene's
+/// lanes, scripts/make_agents_fixture.py): the reference and fused paths refine the multi-agent
+/// batch to those outputs, fixed and adaptive (each agent stopping where Algorithm 1 on the
+/// official scores stops it).
+#[test]
+fn agents_sharing_a_map_reproduce_the_official_model_agent_by_agent() {
+    let batch = scenes("agents");
+    let sizes: Vec<usize> = (0..batch.scenes())
+        .map(|s| batch.agent_range(s).len())
+        .collect();
+    assert_eq!(sizes, [1, 3, 6]);
+    let weights = Weights::load(&fixture("agents.weights.safetensors")).expect("weights");
+    let adaptive = Policy {
+        reduce: ScoreReduce::Mean,
+        stop: StopRule::Fall,
+        ..Policy::adaptive(0.7, 5)
+    };
+    for device in [Device::Reference, Device::Cpu] {
+        let mut engine = Engine::new(weights.clone(), device).expect("engine");
+        let out = engine.refine(&batch, &Policy::fixed(5)).expect("fixed");
+        assert_eq!(out.agents(), 10);
+        assert_official(&format!("agents {device}"), &out, "agents");
+        let out = engine.refine(&batch, &adaptive).expect("adaptive");
+        // (skipped, stopped early, ran all 5), worked out from the official scores.
+        assert_eq!(check_against_official("agents", &out, &adaptive), (3, 7, 0));
     }
 }
 
