@@ -1,6 +1,6 @@
 //! Argoverse 2's scored agents (`--agents scored`) on the shared scenarios (`tests/data/av2`):
 //! which tracks become agents, their frames, the one map per scene, each agent's own proposals,
-//! and the multi-agent submission (worlds) read back.
+//! the multi-agent submission (worlds) read back, and the joint metrics against the av2 API.
 //!
 //! Reference values were read with pandas (`object_category >= 2` rows at `timestep == 49`).
 
@@ -509,4 +509,88 @@ fn command_line_reads_scored_agents_refines_them_and_submits_worlds() {
     let first = read_batch(&Path::new(&shards).join(&index.shards[0].file)).unwrap();
     assert_eq!(first.agent_offsets, Some(vec![0, 3]));
     assert_eq!(first.traj, batch.traj[..3 * 6 * 60 * 2]);
+}
+
+/// The joint metrics of the scored agents of the two real scenarios (their lanes-backbone
+/// proposals, the focal agent's `prob` as the world probabilities) equal the av2 API's
+/// (tests/fixtures/joint_metrics_av2.json, written by scripts/joint_metrics_av2.py with the av2
+/// package): per scene (every world's FDE, ADE and brier-FDE, the best world, misses,
+/// collisions) and as `eval --json` prints them.
+#[test]
+fn joint_metrics_of_the_scored_scenarios_equal_the_av2_api() {
+    let text = std::fs::read_to_string(crate::common::fixture("joint_metrics_av2.json")).unwrap();
+    let want: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let close = |ours: f64, theirs: &serde_json::Value, what: &str| {
+        let theirs = theirs.as_f64().unwrap();
+        assert!(
+            (ours - theirs).abs() <= 1e-6 * theirs.abs().max(1.0),
+            "{what}: ours {ours}, av2 {theirs}"
+        );
+    };
+    let loaded = load_all_scored(&folders(), &mut |_| {});
+    let (mut batch, offsets) = av2_scored_batch(&loaded.scenes, Backbone::Lanes);
+    batch.agent_offsets = Some(offsets.clone());
+    let prob = smartrefine::metrics::probabilities(&batch, None);
+    let input = smartrefine::metrics::JointInput {
+        modes: batch.modes,
+        steps: batch.steps,
+        agent_offsets: &offsets,
+        traj: &batch.traj,
+        prob: &prob,
+        gt: batch.gt.as_deref().unwrap(),
+        gt_valid: batch.gt_valid.as_deref(),
+        agent_origin: &batch.agent_origin,
+        agent_heading: &batch.agent_heading,
+    };
+    for (s, (id, _)) in SCORED.iter().enumerate() {
+        let scene = &want["scenes"][s];
+        assert_eq!(scene["scenario_id"], *id);
+        let ours = smartrefine::metrics::scene_joint(&input, s).expect("a future to score");
+        for (name, values) in [
+            ("world_fde", &ours.world_fde),
+            ("world_ade", &ours.world_ade),
+            ("world_brier_fde", &ours.world_brier_fde),
+        ] {
+            for (k, v) in values.iter().enumerate() {
+                close(*v, &scene[name][k], &format!("{id} {name}[{k}]"));
+            }
+        }
+        for (name, v) in [
+            ("best_world", ours.best_world),
+            ("agents", ours.agents),
+            ("missed", ours.missed),
+            ("collided", ours.collided),
+        ] {
+            assert_eq!(scene[name].as_u64(), Some(v as u64), "{id} {name}");
+        }
+    }
+    let dir = scratch("av2-joint-metrics");
+    let scenes = dir.join("scored.safetensors");
+    let s = scenes.to_str().unwrap();
+    let root = data("av2");
+    let (ok, _, err) = smartrefine(&[
+        "av2",
+        "--root",
+        root.to_str().unwrap(),
+        "--agents",
+        "scored",
+        "--out",
+        s,
+    ]);
+    assert!(ok, "{err}");
+    let (ok, out, err) = smartrefine(&["eval", "--scenes", s, "--json"]);
+    assert!(ok, "{err}");
+    let got: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let metrics = &want["metrics"];
+    assert_eq!(got["agents"], metrics["agents"]);
+    for (ours, theirs) in [
+        ("avgMinFDE", "avg_min_fde"),
+        ("avgMinADE", "avg_min_ade"),
+        ("actorMR", "actor_miss_rate"),
+        ("avgBrierMinFDE", "avg_brier_min_fde"),
+        ("actor_collision_rate", "actor_collision_rate"),
+    ] {
+        close(got[ours].as_f64().unwrap(), &metrics[theirs], ours);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
