@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use smartrefine::gpu::{AdapterRequirement, GpuBackend, adapter};
+use smartrefine::gpu::{AdapterRequirement, AttendKind, GpuBackend, adapter};
 use smartrefine::model::Weights;
 use smartrefine::scene::RefineOutput;
 
@@ -20,15 +20,31 @@ pub fn gpu_required() -> bool {
 /// exists at all, and then a failure under `SMARTREFINE_REQUIRE_GPU=1`. An adapter that exists
 /// but fails is a test failure.
 pub fn gpu_backend(weights: &Arc<Weights>) -> Option<GpuBackend> {
+    adapter_exists()
+        .then(|| GpuBackend::new(weights.clone(), AdapterRequirement::Any).expect("GPU backend"))
+}
+
+/// `gpu_backend` with the attention kernel `attend` (`AttendKind::Tiled` compiles quickly on
+/// software adapters).
+pub fn gpu_backend_with(weights: &Arc<Weights>, attend: AttendKind) -> Option<GpuBackend> {
+    adapter_exists().then(|| {
+        GpuBackend::with_attend(weights.clone(), AdapterRequirement::Any, attend)
+            .expect("GPU backend with the chosen attention kernel")
+    })
+}
+
+/// Whether a wgpu adapter exists; where none does, says so (a skip), or fails under
+/// `SMARTREFINE_REQUIRE_GPU=1`.
+fn adapter_exists() -> bool {
     if adapter::list().is_empty() {
         assert!(
             !gpu_required(),
             "SMARTREFINE_REQUIRE_GPU=1, but there is no wgpu adapter on this machine"
         );
         eprintln!("SKIPPED: no wgpu adapter on this machine (install mesa-vulkan-drivers)");
-        return None;
+        return false;
     }
-    Some(GpuBackend::new(weights.clone(), AdapterRequirement::Any).expect("GPU backend"))
+    true
 }
 
 /// GPU output against the CPU reference's: floats within tolerance, integers exact.

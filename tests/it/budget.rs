@@ -366,7 +366,8 @@ fn reference_fused_and_gpu_agree_under_a_budget() {
     ];
     let mut reference = CpuBackend::new(weights.clone());
     let mut fused = FusedCpuBackend::new(weights.clone());
-    let mut gpu = gpu_tiled(&weights);
+    // The tiled attention kernel: quick to compile on software adapters.
+    let mut gpu = gpu_common::gpu_backend_with(&weights, smartrefine::gpu::AttendKind::Tiled);
     for policy in &policies {
         let want = refine(&mut reference, &weights.config, &batch, policy).unwrap();
         let got = refine(&mut fused, &weights.config, &batch, policy).unwrap();
@@ -396,18 +397,4 @@ fn reference_fused_and_gpu_agree_under_a_budget() {
             gpu_common::assert_outputs_match(&format!("gpu {what} chunks of 3"), &got, &want);
         }
     }
-}
-
-/// The GPU backend with the tiled attention kernel (quick to compile on software adapters);
-/// None, and a line saying so, where no adapter exists.
-fn gpu_tiled(weights: &Arc<Weights>) -> Option<smartrefine::gpu::GpuBackend> {
-    use smartrefine::gpu::{AdapterRequirement, AttendKind, GpuBackend, adapter};
-    if adapter::list().is_empty() {
-        eprintln!("SKIPPED the GPU part: no wgpu adapter on this machine");
-        return None;
-    }
-    Some(
-        GpuBackend::with_attend(weights.clone(), AdapterRequirement::Any, AttendKind::Tiled)
-            .expect("GPU backend with the tiled kernel"),
-    )
 }
