@@ -4,6 +4,8 @@
 //! `--stream` times what `refine` does end to end instead, file to file: streaming (the file
 //! read and the output written a `--chunk` of scenes at a time) against one-shot (the whole
 //! file read, refined as one batch and written), alternating, with their ratio.
+//! `--one-agent-baseline` alternates the timed passes with passes over the same agents as
+//! one-agent scenes (the issue-19 ratio: the shared map and its index must not cost).
 //! Every report also carries the GPU cost model's prediction for `--card` from the warm-up
 //! pass's real counts (`--cost`: its per-kernel table).
 
@@ -15,7 +17,7 @@ use smartrefine::engine::Engine;
 use smartrefine::flops::Work;
 use smartrefine::gpu_cost::{Card, CostModel, RunCounts};
 use smartrefine::model::Weights;
-use smartrefine::scene::{DEFAULT_CHUNK, OutputWriter, SceneFile, read_batch};
+use smartrefine::scene::{DEFAULT_CHUNK, OutputWriter, SceneBatch, SceneFile, read_batch};
 use smartrefine::{Error, Result};
 
 use super::{EngineArgs, PolicyArgs};
@@ -50,6 +52,12 @@ pub struct BenchArgs {
     /// Also print the cost model's per-kernel table (markdown).
     #[arg(long)]
     cost: bool,
+    /// Also time the same agents as one-agent scenes (each with a copy of its scene's lane
+    /// points, `SceneBatch::one_agent_scenes`), in the same batches, passes alternating with the
+    /// multi-agent ones: time per agent of both, their ratio per pair of passes, and the
+    /// lane-point bytes of both batches.
+    #[arg(long)]
+    one_agent_baseline: bool,
 }
 
 /// Median, minimum and maximum of a sample.
@@ -100,8 +108,19 @@ pub fn run(args: BenchArgs) -> Result<()> {
         work.mode_iterations += w.mode_iterations;
         work.anchors += w.anchors;
     }
+    // The one-agent baseline: the same agents, same batches, one scene per agent (warmed up).
+    let alone: Vec<SceneBatch> = if args.one_agent_baseline {
+        batches.iter().map(SceneBatch::one_agent_scenes).collect()
+    } else {
+        Vec::new()
+    };
+    let mut alone_neighbours = 0;
+    for b in &alone {
+        alone_neighbours += Work::of(&engine.refine(b, &policy)?).neighbours;
+    }
     let mut batch_ms = Vec::with_capacity(args.repeat * batches.len());
     let mut pass_s = Vec::with_capacity(args.repeat);
+    let mut alone_pass_s = Vec::with_capacity(args.repeat);
     for _ in 0..args.repeat {
         let pass = Instant::now();
         for b in &batches {
@@ -110,7 +129,24 @@ pub fn run(args: BenchArgs) -> Result<()> {
             batch_ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
         pass_s.push(pass.elapsed().as_secs_f64());
+        if !alone.is_empty() {
+            let pass = Instant::now();
+            for b in &alone {
+                engine.refine(b, &policy)?;
+            }
+            alone_pass_s.push(pass.elapsed().as_secs_f64());
+        }
     }
+    let baseline = (!alone.is_empty()).then(|| {
+        Baseline::new(
+            &pass_s,
+            &alone_pass_s,
+            file.agents(),
+            file.lanes.len(),
+            alone.iter().map(|b| b.lanes.len()).sum(),
+            work.neighbours == alone_neighbours,
+        )
+    });
     let (ms, ms_min, ms_max) = spread(&mut batch_ms);
     // `spread` sorted the sample: the 99th percentile by the nearest rank.
     let p99 = batch_ms[(batch_ms.len() * 99).div_ceil(100).clamp(1, batch_ms.len()) - 1];
@@ -157,6 +193,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "device": device,
             "adapter": adapter,
             "cost_model": cost.to_json(),
+            "one_agent_baseline": baseline.as_ref().map(Baseline::to_json),
         });
         println!("{report}");
     } else {
@@ -205,8 +242,88 @@ pub fn run(args: BenchArgs) -> Result<()> {
         if args.cost {
             print!("{}", cost.table());
         }
+        if let Some(b) = &baseline {
+            b.print(file.scenes());
+        }
     }
     Ok(())
+}
+
+/// `--one-agent-baseline`: the multi-agent passes against the same agents as one-agent scenes.
+struct Baseline {
+    /// Microseconds per agent of a pass, median (multi-agent, one-agent).
+    us_per_agent: (f64, f64),
+    /// Multi-agent over one-agent time, per pair of passes: (median, min, max).
+    ratio: (f64, f64, f64),
+    /// Lane points held (multi-agent batch, one-agent batches).
+    lane_points: (usize, usize),
+    agents: usize,
+    /// Whether both retrieved the same neighbours in all (they must).
+    same_neighbours: bool,
+}
+
+impl Baseline {
+    fn new(
+        multi_s: &[f64],
+        alone_s: &[f64],
+        agents: usize,
+        multi_points: usize,
+        alone_points: usize,
+        same_neighbours: bool,
+    ) -> Self {
+        let mut ratios: Vec<f64> = multi_s.iter().zip(alone_s).map(|(m, a)| m / a).collect();
+        let per_agent = |s: &[f64]| spread(&mut s.to_vec()).0 * 1e6 / agents as f64;
+        Self {
+            us_per_agent: (per_agent(multi_s), per_agent(alone_s)),
+            ratio: spread(&mut ratios),
+            lane_points: (multi_points, alone_points),
+            agents,
+            same_neighbours,
+        }
+    }
+
+    fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "us_per_agent": self.us_per_agent.0,
+            "one_agent_us_per_agent": self.us_per_agent.1,
+            "time_ratio": self.ratio.0,
+            "time_ratio_min": self.ratio.1,
+            "time_ratio_max": self.ratio.2,
+            "lane_point_bytes": self.lane_points.0 * LANE_POINT_BYTES,
+            "one_agent_lane_point_bytes": self.lane_points.1 * LANE_POINT_BYTES,
+            "same_neighbours": self.same_neighbours,
+        })
+    }
+
+    fn print(&self, scenes: usize) {
+        let (m, a) = self.lane_points;
+        println!(
+            "one-agent baseline: the same {} agents as {} one-agent scenes (each with a copy of its \
+             scene's lanes), passes alternating",
+            self.agents, self.agents
+        );
+        println!(
+            "  time per agent  {:.1} us multi-agent, {:.1} us one-agent (medians)",
+            self.us_per_agent.0, self.us_per_agent.1
+        );
+        println!(
+            "  ratio           {:.3}x multi-agent / one-agent, median of the pairs of passes \
+             ({:.3} - {:.3})",
+            self.ratio.0, self.ratio.1, self.ratio.2
+        );
+        println!(
+            "  lane points     {} bytes multi-agent ({:.0} per scene), {} bytes one-agent ({:.0} \
+             per agent scene, {:.1}x)",
+            m * LANE_POINT_BYTES,
+            (m * LANE_POINT_BYTES) as f64 / scenes as f64,
+            a * LANE_POINT_BYTES,
+            (a * LANE_POINT_BYTES) as f64 / self.agents as f64,
+            a as f64 / m.max(1) as f64
+        );
+        if !self.same_neighbours {
+            println!("  WARNING: the two retrieved different neighbour counts");
+        }
+    }
 }
 
 /// `--stream`: `refine`'s work file to file, streaming and one-shot in turn.

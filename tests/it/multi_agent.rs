@@ -161,3 +161,63 @@ fn broken_multi_agent_batches_are_refused_naming_the_tensor() {
         assert!(problem.contains(words), "{what}: {problem}");
     }
 }
+
+/// `bench --one-agent-baseline` on a multi-agent file: agents/s, the map's bytes per scene, and
+/// the same agents as one-agent scenes (each with a copy of its scene's lanes) beside them.
+#[test]
+fn bench_reports_agents_and_the_one_agent_baseline() {
+    let weights = fixture("agents.weights.safetensors");
+    let scenes = fixture("agents.scenes.safetensors");
+    let (ok, out, err) = crate::common::smartrefine(&[
+        "bench",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--scenes",
+        scenes.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--fixed",
+        "--repeat",
+        "2",
+        "--one-agent-baseline",
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let json: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(
+        (json["scenes"].as_u64(), json["agents"].as_u64()),
+        (Some(3), Some(10))
+    );
+    assert!(
+        json["agents_per_sec"].as_f64().is_some_and(|v| v > 0.0),
+        "{out}"
+    );
+    // 240, 240 and 294 lane points of 19 bytes, once per scene; one copy per agent alone.
+    let bytes = 19.0 * (240 + 240 + 294) as f64;
+    assert_eq!(json["map_bytes_per_scene"].as_f64(), Some(bytes / 3.0));
+    let baseline = &json["one_agent_baseline"];
+    assert_eq!(baseline["lane_point_bytes"].as_f64(), Some(bytes));
+    assert_eq!(
+        baseline["one_agent_lane_point_bytes"].as_u64(),
+        Some(19 * (240 + 3 * 240 + 6 * 294))
+    );
+    assert_eq!(baseline["same_neighbours"], true);
+    let ratio = baseline["time_ratio"].as_f64().unwrap();
+    assert!(ratio.is_finite() && ratio > 0.0, "{out}");
+    // Without the flag, no baseline.
+    let (ok, out, _) = crate::common::smartrefine(&[
+        "bench",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--scenes",
+        scenes.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--repeat",
+        "1",
+        "--json",
+    ]);
+    assert!(ok);
+    let json: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(json["one_agent_baseline"].is_null(), "{out}");
+}
