@@ -49,7 +49,7 @@ fn adapter_exists() -> bool {
 
 /// GPU output against the CPU reference's: floats within tolerance, integers exact.
 pub fn assert_outputs_match(what: &str, got: &RefineOutput, want: &RefineOutput) {
-    let (s, k, t) = (want.scenes(), want.modes, want.steps);
+    let (s, k, t) = (want.agents(), want.modes, want.steps);
     let (n, i) = (want.segments, want.max_iterations);
     assert_eq!(
         got.iterations, want.iterations,
