@@ -49,6 +49,13 @@ pub struct DemoArgs {
     /// kinematic backbone; else weights/<config>-untrained.safetensors).
     #[arg(long)]
     weights: Option<PathBuf>,
+    /// With --agents: joint weights (docs/joint.md) whose rows and pictures follow the per-agent
+    /// ones (default: the shipped weights/<config>-joint.safetensors where there is one).
+    #[arg(long, conflicts_with = "no_joint")]
+    joint_weights: Option<PathBuf>,
+    /// With --agents: no joint rows.
+    #[arg(long)]
+    no_joint: bool,
     /// Compute path: cpu, gpu or auto.
     #[arg(long, default_value_t = Device::Auto)]
     device: Device,
@@ -333,6 +340,17 @@ fn weights(args: &DemoArgs, config: SynthConfig) -> PathBuf {
         .unwrap_or_else(|| default_weights(config, args.backbone))
 }
 
+/// The joint weights of a multi-agent run for `config`: `--joint-weights`, else the shipped
+/// ones where they exist; none with `--no-joint`.
+fn joint_weights(args: &DemoArgs, config: SynthConfig) -> Option<PathBuf> {
+    if args.no_joint {
+        return None;
+    }
+    args.joint_weights
+        .clone()
+        .or_else(|| shipped(&format!("{config}-joint.safetensors")))
+}
+
 /// The demo's first line (`what` it runs, then the weights) and what the weights' provenance
 /// means for the numbers that follow (`scenes`: where this run's scenes come from).
 fn announce(
@@ -357,6 +375,7 @@ fn run_agents_demo(args: &DemoArgs, agents: AgentCount) -> Result<()> {
         agents,
         backbone: args.backbone,
         weights: weights.clone(),
+        joint_weights: joint_weights(args, args.config),
         device: args.device,
         out_dir: args.out.clone(),
         pictures: args.pictures,
@@ -417,6 +436,7 @@ fn run_av2_agents_demo(args: &DemoArgs, input: PathBuf) -> Result<()> {
         input,
         backbone: args.backbone,
         weights: weights.clone(),
+        joint_weights: joint_weights(args, config),
         device: args.device,
         out_dir: args.out.clone(),
     })?;

@@ -32,6 +32,8 @@ pub struct AgentsDemoOptions {
     pub agents: AgentCount,
     pub backbone: Backbone,
     pub weights: PathBuf,
+    /// Joint weights (`model = joint`, docs/joint.md) whose rows follow the per-agent ones.
+    pub joint_weights: Option<PathBuf>,
     pub device: Device,
     pub out_dir: PathBuf,
     /// Scene pictures to draw.
@@ -81,7 +83,29 @@ pub fn run_agents(options: &AgentsDemoOptions) -> Result<AgentsReport> {
         name: &|s| format!("agents-scene-{s:04}"),
         caption: &|s| format!("scene {s}"),
     };
-    refine_agents(batch, Engine::new(weights, options.device)?, &pictures)
+    let joint = joint_engine(options.joint_weights.as_deref(), batch, options.device)?;
+    refine_agents(
+        batch,
+        Engine::new(weights, options.device)?,
+        joint,
+        &pictures,
+    )
+}
+
+/// The engine of the joint weights at `path` (None without them), checked against `batch`.
+pub(crate) fn joint_engine(
+    path: Option<&Path>,
+    batch: &SceneBatch,
+    device: Device,
+) -> Result<Option<Engine>> {
+    let Some(path) = path else {
+        return Ok(None);
+    };
+    let weights = Weights::load(path)?;
+    batch
+        .check_model(&weights.config)
+        .map_err(|p| crate::Error::input("demo scenes (joint weights)", p))?;
+    Ok(Some(Engine::new(weights, device)?))
 }
 
 /// Which scene pictures a multi-agent run draws, where, and under which names.
@@ -96,31 +120,61 @@ pub(crate) struct Pictures<'a> {
 }
 
 /// The backbone row, then fixed, adaptive and budget runs of `engine` on the multi-agent `batch`
-/// (already checked against the engine's model), scored per agent and jointly; draws the
-/// adaptive run's scenes.
+/// (already checked against the engine's model), and the same runs of the `joint` engine where
+/// there is one, scored per agent and jointly; draws the adaptive runs' scenes (the joint one
+/// beside the per-agent one).
 pub(crate) fn refine_agents(
     batch: &SceneBatch,
-    mut engine: Engine,
+    engine: Engine,
+    joint: Option<Engine>,
     pictures: &Pictures,
 ) -> Result<AgentsReport> {
-    let iterations = engine.config().iterations;
     let mut rows = vec![score("backbone", batch, &batch.traj, None, 0.0, None)?];
-    let runs = [
-        (
-            format!("SmartRefine, fixed {iterations}"),
-            Policy::fixed(iterations),
-        ),
-        (
-            "SmartRefine, adaptive (default)".to_string(),
-            Policy::default_adaptive(iterations),
-        ),
-        (
-            "SmartRefine, budget 2 per agent".to_string(),
-            Policy::default_adaptive(iterations).with_budget(2.0),
-        ),
-    ];
-    let mut adaptive = None;
-    for (i, (name, policy)) in runs.iter().enumerate() {
+    let device = engine.describe();
+    let per_agent = runs(batch, engine, "SmartRefine", &mut rows)?;
+    let joint = match joint {
+        Some(engine) => Some(runs(batch, engine, "joint", &mut rows)?),
+        None => None,
+    };
+    std::fs::create_dir_all(pictures.out_dir).map_err(|e| FileError::WriteIo {
+        path: pictures.out_dir.display().to_string(),
+        source: e,
+    })?;
+    // The scenes with the most agents make the clearest pictures.
+    let mut order: Vec<usize> = (0..batch.scenes()).collect();
+    order.sort_by_key(|&s| std::cmp::Reverse(batch.agent_range(s).len()));
+    let mut drawn = Vec::new();
+    for &s in order.iter().take(pictures.count) {
+        let name = (pictures.name)(s);
+        let path = pictures.out_dir.join(format!("{name}.svg"));
+        draw_world(&path, batch, &per_agent, s, &(pictures.caption)(s))?;
+        drawn.push(path);
+        if let Some(out) = &joint {
+            let path = pictures.out_dir.join(format!("{name}-joint.svg"));
+            let caption = format!("{}, joint refinement", (pictures.caption)(s));
+            draw_world(&path, batch, out, s, &caption)?;
+            drawn.push(path);
+        }
+    }
+    Ok(AgentsReport {
+        scenes: batch.scenes(),
+        agents: batch.agents(),
+        device,
+        rows,
+        pictures: drawn,
+    })
+}
+
+/// Fixed, adaptive (default policy) and budget runs of `engine`, one row each named after
+/// `model`; returns the adaptive run's output.
+fn runs(
+    batch: &SceneBatch,
+    mut engine: Engine,
+    model: &str,
+    rows: &mut Vec<AgentsRow>,
+) -> Result<RefineOutput> {
+    let iterations = engine.config().iterations;
+    let mut run = |name: String, policy: &Policy| -> Result<RefineOutput> {
         let started = Instant::now();
         let out = engine.refine(batch, policy)?;
         let seconds = started.elapsed().as_secs_f64();
@@ -128,39 +182,26 @@ pub(crate) fn refine_agents(
             out.iterations.iter().map(|&i| f64::from(i)).sum::<f64>() / out.agents().max(1) as f64;
         let rate = out.agents() as f64 / seconds.max(1e-9);
         rows.push(score(
-            name,
+            &name,
             batch,
             &out.traj,
             Some(&out.pi),
             mean,
             Some(rate),
         )?);
-        if i == 1 {
-            adaptive = Some(out);
-        }
-    }
-    std::fs::create_dir_all(pictures.out_dir).map_err(|e| FileError::WriteIo {
-        path: pictures.out_dir.display().to_string(),
-        source: e,
-    })?;
-    let mut drawn = Vec::new();
-    if let Some(out) = &adaptive {
-        // The scenes with the most agents make the clearest pictures.
-        let mut order: Vec<usize> = (0..batch.scenes()).collect();
-        order.sort_by_key(|&s| std::cmp::Reverse(batch.agent_range(s).len()));
-        for &s in order.iter().take(pictures.count) {
-            let path = pictures.out_dir.join(format!("{}.svg", (pictures.name)(s)));
-            draw_world(&path, batch, out, s, &(pictures.caption)(s))?;
-            drawn.push(path);
-        }
-    }
-    Ok(AgentsReport {
-        scenes: batch.scenes(),
-        agents: batch.agents(),
-        device: engine.describe(),
-        rows,
-        pictures: drawn,
-    })
+        Ok(out)
+    };
+    let adaptive = Policy::default_adaptive(iterations);
+    run(
+        format!("{model}, fixed {iterations}"),
+        &Policy::fixed(iterations),
+    )?;
+    let out = run(format!("{model}, adaptive (default)"), &adaptive)?;
+    run(
+        format!("{model}, budget 2 per agent"),
+        &adaptive.clone().with_budget(2.0),
+    )?;
+    Ok(out)
 }
 
 fn score(

@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 
-use super::agents::{AgentsReport, Pictures, refine_agents};
+use super::agents::{AgentsReport, Pictures, joint_engine, refine_agents};
 use super::av2::{check_av2_weights, file_safe};
 use crate::data::av2::{Av2Error, av2_scored_batch, load_all_scored, scenario_dirs};
 use crate::engine::{Device, Engine};
@@ -21,6 +21,8 @@ pub struct Av2AgentsOptions {
     /// The built-in backbone that proposes, for every agent on its own lane graph.
     pub backbone: crate::data::backbone::Backbone,
     pub weights: PathBuf,
+    /// Joint weights (`model = joint`) whose rows follow the per-agent ones.
+    pub joint_weights: Option<PathBuf>,
     pub device: Device,
     pub out_dir: PathBuf,
 }
@@ -97,7 +99,13 @@ pub fn run_av2_agents(options: &Av2AgentsOptions) -> Result<Av2AgentsReport> {
         name: &name,
         caption: &caption,
     };
-    let report = refine_agents(&batch, Engine::new(weights, options.device)?, &pictures)?;
+    let joint = joint_engine(options.joint_weights.as_deref(), &batch, options.device)?;
+    let report = refine_agents(
+        &batch,
+        Engine::new(weights, options.device)?,
+        joint,
+        &pictures,
+    )?;
     Ok(Av2AgentsReport {
         report,
         scenes,
