@@ -180,6 +180,7 @@ impl Engine {
             stop: stop_rule
                 .parse::<StopRule>()
                 .map_err(|e| value_error(e.to_string()))?,
+            agents: smartrefine::schedule::DEFAULT_AGENT_REDUCE,
         };
         let batch = batch_from_py(scenes)?;
         let out = py.detach(|| {

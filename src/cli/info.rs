@@ -24,6 +24,7 @@ pub fn run(args: InfoArgs) -> Result<()> {
         let w = Weights::load(path)?;
         let c = &w.config;
         println!("weights          {}", path.display());
+        println!("model            {}", w.family());
         println!("embedding D      {}", c.embed_dim);
         println!("future steps T   {}", c.future_steps);
         println!(

@@ -18,8 +18,8 @@ use smartrefine::scene::{
     OutputFile, RefineOutput, SceneBatch, SceneFile, output_in, scene_inputs,
 };
 use smartrefine::schedule::{
-    BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP, DEFAULT_THRESHOLD, Policy,
-    ScoreReduce, StopRule,
+    AgentReduce, BudgetSplit, DEFAULT_AGENT_REDUCE, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP,
+    DEFAULT_THRESHOLD, Policy, ScoreReduce, StopRule,
 };
 use smartrefine::{Error, Result};
 
@@ -99,6 +99,10 @@ pub struct PolicyArgs {
     /// plateau:M (unless its score rose by at least M).
     #[arg(long, default_value_t = DEFAULT_STOP)]
     pub stop_rule: StopRule,
+    /// With joint weights: how a scene's agents' scores become one (mean, min or max), as a
+    /// scene's agents are refined together or not at all.
+    #[arg(long, default_value_t = DEFAULT_AGENT_REDUCE)]
+    pub agent_reduce: AgentReduce,
 }
 
 impl PolicyArgs {
@@ -112,6 +116,7 @@ impl PolicyArgs {
             budget: self.budget,
             split: self.budget_split,
             stop: self.stop_rule,
+            agents: self.agent_reduce,
         };
         policy
             .stop

@@ -1,8 +1,9 @@
 //! `Backend` for the reference path: its per-scene steps as a `SceneKernel`, run by the shared
-//! per-scene skeleton in parallel over scenes.
+//! per-scene skeleton in parallel over scenes (with joint weights, a scene's agents together).
 
 use std::sync::Arc;
 
+use super::joint::iterate_joint_scene;
 use super::refine::{SceneState, iterate_scene, start_scene};
 use crate::model::Weights;
 use crate::scene::SceneBatch;
@@ -57,5 +58,21 @@ impl SceneKernel for Reference {
         iteration: usize,
     ) -> Vec<f32> {
         iterate_scene(&self.weights, batch, s, state, iteration)
+    }
+
+    fn joint(&self) -> bool {
+        self.weights.is_joint()
+    }
+
+    fn iterate_agents(
+        &self,
+        (): &(),
+        (): &mut (),
+        batch: &SceneBatch,
+        scene: usize,
+        states: &mut [SceneState],
+        iteration: usize,
+    ) -> Vec<Vec<f32>> {
+        iterate_joint_scene(&self.weights, batch, scene, states, iteration)
     }
 }

@@ -3,6 +3,7 @@
 
 mod backend;
 pub mod encoder;
+pub mod joint;
 pub mod ops;
 pub mod refine;
 pub mod stages;

@@ -22,7 +22,7 @@ pub struct SceneState {
     /// `[I', N, K]` neighbours retrieved per anchor.
     pub edges: Vec<i32>,
     /// Per mode, the query state `x`.
-    x: Vec<Vec<f64>>,
+    pub(crate) x: Vec<Vec<f64>>,
     /// Per mode, the quality-score GRU state.
     h: Vec<Vec<f64>>,
 }
@@ -116,73 +116,145 @@ pub fn iterate_scene_observed(
     iteration: usize,
     observe: &mut dyn FnMut(Observed),
 ) -> Vec<f32> {
-    let config = &weights.config;
-    let (k, t) = (batch.modes, batch.steps);
-    let (n, per_segment) = (config.segments, config.steps_per_segment());
-    let pos = pos_embed(weights, iteration + 1);
-    let lanes = batch.agent_lanes(s);
-    let lane_positions = &batch.lanes.positions[lanes.clone()];
-    let (origin, heading) = (batch.agent_origin[s], batch.agent_heading[s]);
-
-    let mut offsets = vec![0.0f32; k * t * 2];
-    let mut scores = Vec::with_capacity(k);
-    for mode in 0..k {
-        // Anchors and radius come from the trajectory as it was at the iteration's start.
-        let mode_traj = &state.traj[mode * t * 2..(mode + 1) * t * 2];
-        let scene_traj = to_scene_frame(mode_traj, origin, heading);
-        let radius = config.radius(iteration, path_length(mode_traj));
-        let mut x = state.x[mode].clone();
-        for segment in 0..n {
-            let anchor = anchor(&scene_traj, config, segment);
-            let found: Vec<usize> = neighbours(lane_positions, anchor.position, radius)
-                .into_iter()
-                .map(|j| j + lanes.start)
-                .collect();
-            state.edges[(iteration * n + segment) * k + mode] = found.len() as i32;
-            let ctx = AnchorContext {
-                anchor,
-                origin,
-                lanes: &batch.lanes,
-                neighbours: &found,
-            };
-            observe(Observed::Anchor {
-                segment,
-                mode,
-                anchor,
-                radius,
-            });
-            let block = &weights.blocks[segment];
-            let (xn, m) = attention(block, config.num_heads, &x, &ctx);
-            observe(Observed::Attended {
-                segment,
-                mode,
-                m: &m,
-            });
-            x = update(block, &x, &xn, &m);
-            observe(Observed::Updated {
-                segment,
-                mode,
-                x: &x,
-            });
-
-            // Offsets and scales of this segment's steps, from x + pos_embed[i + 1].
-            let decoder_in = add(&x, &pos);
-            let loc = mlp(&weights.offset_loc, &decoder_in);
-            let scale = mlp(&weights.offset_scale, &decoder_in);
-            let first = (mode * t + segment * per_segment) * 2;
-            for (c, (l, sc)) in loc.iter().zip(&scale).enumerate() {
-                offsets[first + c] = *l as f32;
-                state.scale[first + c] = (elu(*sc) + 1.0 + MIN_SCALE) as f32;
-            }
+    let mut pass = AgentPass::begin(weights, batch, s, state, iteration);
+    let mut scores = Vec::with_capacity(batch.modes);
+    for mode in 0..batch.modes {
+        for segment in 0..weights.config.segments {
+            pass.segment_block(weights, batch, state, mode, segment, observe);
         }
-        let decoder_in = add(&x, &pos);
-        state.pi[mode] = mlp(&weights.logit, &decoder_in)[0] as f32;
-        state.h[mode] = gru_cell(&weights.score_gru, &x, &state.h[mode]);
-        scores.push(quality(weights, &state.h[mode], &pos) as f32);
+        scores.push(pass.finish_mode(weights, state, mode));
+    }
+    pass.finish(state);
+    scores
+}
+
+/// One agent's iteration in the pieces the joint model interleaves with its interaction steps
+/// (`cpu::joint`): what the iteration's start fixes, one (mode, segment) block, one mode's
+/// head, and the trajectory update. The official iteration runs them mode by mode.
+pub(crate) struct AgentPass {
+    /// The agent (row of the batch).
+    agent: usize,
+    iteration: usize,
+    /// `pos_embed[i + 1]`.
+    pos: Vec<f64>,
+    /// Per mode the trajectory at the iteration's start, scene frame.
+    pub(crate) scene_trajs: Vec<Vec<[f32; 2]>>,
+    /// Per mode the retrieval radius.
+    radii: Vec<f32>,
+    /// `[K, T, 2]` offsets, added to the trajectories at the end.
+    offsets: Vec<f32>,
+}
+
+impl AgentPass {
+    /// Step 1-2 of the iteration for agent `a`: anchors and radii from the trajectories as
+    /// they are at the iteration's start.
+    pub(crate) fn begin(
+        weights: &Weights,
+        batch: &SceneBatch,
+        a: usize,
+        state: &SceneState,
+        iteration: usize,
+    ) -> Self {
+        let (k, t) = (batch.modes, batch.steps);
+        let (origin, heading) = (batch.agent_origin[a], batch.agent_heading[a]);
+        let modes = state.traj.chunks_exact(t * 2);
+        Self {
+            agent: a,
+            iteration,
+            pos: pos_embed(weights, iteration + 1),
+            scene_trajs: modes
+                .clone()
+                .map(|y| to_scene_frame(y, origin, heading))
+                .collect(),
+            radii: modes
+                .map(|y| weights.config.radius(iteration, path_length(y)))
+                .collect(),
+            offsets: vec![0.0f32; k * t * 2],
+        }
+    }
+
+    /// Step 3 for one (mode, segment): retrieval, attention, update, the segment's offsets and
+    /// scales; updates the mode's state `x` in place.
+    pub(crate) fn segment_block(
+        &mut self,
+        weights: &Weights,
+        batch: &SceneBatch,
+        state: &mut SceneState,
+        mode: usize,
+        segment: usize,
+        observe: &mut dyn FnMut(Observed),
+    ) {
+        let config = &weights.config;
+        let (k, t, n) = (batch.modes, batch.steps, config.segments);
+        let per_segment = config.steps_per_segment();
+        let lanes = batch.agent_lanes(self.agent);
+        let lane_positions = &batch.lanes.positions[lanes.clone()];
+        let origin = batch.agent_origin[self.agent];
+        let radius = self.radii[mode];
+        let anchor = anchor(&self.scene_trajs[mode], config, segment);
+        let found: Vec<usize> = neighbours(lane_positions, anchor.position, radius)
+            .into_iter()
+            .map(|j| j + lanes.start)
+            .collect();
+        state.edges[(self.iteration * n + segment) * k + mode] = found.len() as i32;
+        let ctx = AnchorContext {
+            anchor,
+            origin,
+            lanes: &batch.lanes,
+            neighbours: &found,
+        };
+        observe(Observed::Anchor {
+            segment,
+            mode,
+            anchor,
+            radius,
+        });
+        let block = &weights.blocks[segment];
+        let x = &state.x[mode];
+        let (xn, m) = attention(block, config.num_heads, x, &ctx);
+        observe(Observed::Attended {
+            segment,
+            mode,
+            m: &m,
+        });
+        let x = update(block, x, &xn, &m);
+        observe(Observed::Updated {
+            segment,
+            mode,
+            x: &x,
+        });
+
+        // Offsets and scales of this segment's steps, from x + pos_embed[i + 1].
+        let decoder_in = add(&x, &self.pos);
+        let loc = mlp(&weights.offset_loc, &decoder_in);
+        let scale = mlp(&weights.offset_scale, &decoder_in);
+        let first = (mode * t + segment * per_segment) * 2;
+        for (c, (l, sc)) in loc.iter().zip(&scale).enumerate() {
+            self.offsets[first + c] = *l as f32;
+            state.scale[first + c] = (elu(*sc) + 1.0 + MIN_SCALE) as f32;
+        }
         state.x[mode] = x;
     }
-    for (y, dy) in state.traj.iter_mut().zip(&offsets) {
-        *y += dy;
+
+    /// Steps 4 and 6 for one mode after its last segment: its logit, its GRU state and its
+    /// new score.
+    pub(crate) fn finish_mode(
+        &self,
+        weights: &Weights,
+        state: &mut SceneState,
+        mode: usize,
+    ) -> f32 {
+        let x = &state.x[mode];
+        let decoder_in = add(x, &self.pos);
+        state.pi[mode] = mlp(&weights.logit, &decoder_in)[0] as f32;
+        state.h[mode] = gru_cell(&weights.score_gru, x, &state.h[mode]);
+        quality(weights, &state.h[mode], &self.pos) as f32
     }
-    scores
+
+    /// Step 5: the trajectories move by the iteration's offsets.
+    pub(crate) fn finish(self, state: &mut SceneState) {
+        for (y, dy) in state.traj.iter_mut().zip(&self.offsets) {
+            *y += dy;
+        }
+    }
 }

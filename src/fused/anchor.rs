@@ -10,6 +10,7 @@
 //! - the origin-minus-anchor MLP and both second-layer biases are per-anchor constants, and the
 //!   categorical embeddings enter the stacked second-layer product as a one-hot input.
 
+use super::interact::InteractScratch;
 use super::kernels::{W, dot_row};
 use super::simd::Simd;
 use super::tile::{
@@ -38,6 +39,8 @@ pub struct Scratch {
     totals: Vec<f32>,
     /// Lane-point indices retrieved for the current anchor.
     pub neighbours: Vec<u32>,
+    /// The joint model's interaction buffers.
+    pub interact: InteractScratch,
 }
 
 impl Scratch {
@@ -50,6 +53,7 @@ impl Scratch {
             sums: Vec::new(),
             totals: Vec::new(),
             neighbours: Vec::new(),
+            interact: InteractScratch::default(),
         }
     }
 }
@@ -333,6 +337,7 @@ pub fn attend<const FMA: bool, S: Simd, const OB: usize>(
         sums,
         totals,
         neighbours,
+        ..
     } = scratch;
     if neighbours.is_empty() {
         return;

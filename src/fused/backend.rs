@@ -1,13 +1,14 @@
 //! `Backend` for the fused CPU path: its per-agent steps as a `SceneKernel` (blocked weights, the
 //! instruction set chosen at run time, one lane index per scene built once per batch), run by
-//! the shared per-scene skeleton in parallel over agents with one scratch arena per worker.
+//! the shared per-scene skeleton in parallel over agents with one scratch arena per worker (with
+//! joint weights, over scenes, a scene's agents together).
 
 use std::sync::Arc;
 
 use rayon::prelude::*;
 
 use super::anchor::Scratch;
-use super::isa::{Isa, iterate_scene, start_scene};
+use super::isa::{Isa, iterate_joint_scene, iterate_scene, start_scene};
 use super::scene::FusedState;
 use super::weights::FusedWeights;
 use crate::geometry::LaneIndex;
@@ -108,6 +109,33 @@ impl SceneKernel for Fused {
             &indices[batch.scene_of(s)],
             s,
             state,
+            iteration,
+            scratch,
+        )
+    }
+
+    fn joint(&self) -> bool {
+        self.weights.is_joint()
+    }
+
+    fn iterate_agents(
+        &self,
+        indices: &Vec<LaneIndex>,
+        scratch: &mut Scratch,
+        batch: &SceneBatch,
+        scene: usize,
+        states: &mut [FusedState],
+        iteration: usize,
+    ) -> Vec<Vec<f32>> {
+        let config = &self.weights.config;
+        iterate_joint_scene(
+            self.isa,
+            &self.fused,
+            config,
+            batch,
+            &indices[scene],
+            scene,
+            states,
             iteration,
             scratch,
         )

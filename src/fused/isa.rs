@@ -3,7 +3,7 @@
 //! chosen once, at run time.
 
 use super::anchor::Scratch;
-use super::scene::{FusedState, iterate, start};
+use super::scene::{FusedState, iterate, iterate_joint, start};
 use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx2, Avx512};
@@ -53,7 +53,7 @@ impl Isa {
 const PORTABLE_FMA: bool = cfg!(target_arch = "aarch64");
 
 macro_rules! entry_points {
-    ($start:ident, $iterate:ident, $features:literal, $simd:ty, $ob:literal) => {
+    ($start:ident, $iterate:ident, $joint:ident, $features:literal, $simd:ty, $ob:literal) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         fn $start(
@@ -81,6 +81,22 @@ macro_rules! entry_points {
         ) -> Vec<f32> {
             iterate::<true, $simd, $ob>(fw, c, b, lanes, s, state, iteration, scratch)
         }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        #[allow(clippy::too_many_arguments)]
+        fn $joint(
+            fw: &FusedWeights,
+            c: &ModelConfig,
+            b: &SceneBatch,
+            lanes: &LaneIndex,
+            scene: usize,
+            states: &mut [FusedState],
+            iteration: usize,
+            scratch: &mut Scratch,
+        ) -> Vec<Vec<f32>> {
+            iterate_joint::<true, $simd, $ob>(fw, c, b, lanes, scene, states, iteration, scratch)
+        }
     };
 }
 
@@ -89,11 +105,12 @@ macro_rules! entry_points {
 entry_points!(
     start_avx512,
     iterate_avx512,
+    joint_avx512,
     "avx512f,avx512vl,avx2,fma",
     Avx512,
     16
 );
-entry_points!(start_avx2, iterate_avx2, "avx2,fma", Avx2, 8);
+entry_points!(start_avx2, iterate_avx2, joint_avx2, "avx2,fma", Avx2, 8);
 
 /// Step 0 of scene `s` with the given instruction set.
 pub fn start_scene(
@@ -137,5 +154,32 @@ pub fn iterate_scene(
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe { iterate_avx2(fw, c, b, lanes, s, state, iteration, scratch) },
         _ => iterate::<PORTABLE_FMA, Scalar, 4>(fw, c, b, lanes, s, state, iteration, scratch),
+    }
+}
+
+/// Iteration `iteration` of the agents of scene `scene` together (the joint model) with the
+/// given instruction set; `states` theirs in agent order, `lanes` indexes the scene.
+#[allow(clippy::too_many_arguments)]
+pub fn iterate_joint_scene(
+    isa: Isa,
+    fw: &FusedWeights,
+    c: &ModelConfig,
+    b: &SceneBatch,
+    lanes: &LaneIndex,
+    scene: usize,
+    states: &mut [FusedState],
+    iteration: usize,
+    scratch: &mut Scratch,
+) -> Vec<Vec<f32>> {
+    match isa {
+        // SAFETY: `Isa::detect` returned this variant only after checking the features.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { joint_avx512(fw, c, b, lanes, scene, states, iteration, scratch) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { joint_avx2(fw, c, b, lanes, scene, states, iteration, scratch) },
+        _ => iterate_joint::<PORTABLE_FMA, Scalar, 4>(
+            fw, c, b, lanes, scene, states, iteration, scratch,
+        ),
     }
 }

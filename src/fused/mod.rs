@@ -4,6 +4,7 @@
 
 mod anchor;
 mod backend;
+mod interact;
 mod isa;
 mod kernels;
 mod scene;

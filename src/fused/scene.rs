@@ -1,13 +1,15 @@
-//! One scene's state and steps on the fused path (the f32 twin of `cpu::refine`): step 0 and one
-//! iteration, with the same anchors, radii and retrieval as the reference.
+//! One scene's state and steps on the fused path (the f32 twin of `cpu::refine` and
+//! `cpu::joint`): step 0 and one iteration, with the same anchors, radii and retrieval as the
+//! reference; with joint weights, one iteration of a scene's agents together.
 
 use super::anchor::{Scratch, attend, fold_query};
+use super::interact::{interact, pair_feature};
 use super::kernels::{W, layer_norm_row, relu};
 use super::simd::Simd;
 use super::tile::elu_scales;
 use super::weights::FusedWeights;
 use crate::cpu::refine::MIN_SCALE;
-use crate::geometry::{LaneIndex, anchor, path_length, to_scene_frame};
+use crate::geometry::{LaneIndex, anchor, pair_geometry, path_length, to_scene_frame};
 use crate::model::ModelConfig;
 use crate::scene::SceneBatch;
 
@@ -157,52 +159,178 @@ pub fn iterate<const FMA: bool, S: Simd, const OB: usize>(
     iteration: usize,
     scratch: &mut Scratch,
 ) -> Vec<f32> {
-    let (k, t) = (batch.modes, batch.steps);
-    let (n, per_segment, heads) = (
-        config.segments,
-        config.steps_per_segment(),
-        config.num_heads,
-    );
-    let pos = fw.pos(iteration + 1);
-    let lanes = batch.agent_lanes(s);
-    let lane_positions = &batch.lanes.positions[lanes.clone()];
-    let (origin, heading) = (batch.agent_origin[s], batch.agent_heading[s]);
+    let mut pass = AgentPass::begin(config, batch, s, state, iteration);
+    for segment in 0..config.segments.min(fw.blocks.len()) {
+        pass.segment_block::<FMA, S, OB>(fw, config, batch, index, state, segment, scratch);
+    }
+    pass.finish::<FMA, OB>(fw, state)
+}
 
-    // Anchors and radii come from the trajectories as they were at the iteration's start.
-    let scene_trajs: Vec<Vec<[f32; 2]>> = state
-        .traj
-        .chunks_exact(t * 2)
-        .map(|y| to_scene_frame(y, origin, heading))
+/// Iteration `iteration` for the agents of scene `scene` together (the joint model,
+/// docs/joint.md), `states` theirs in agent order: per segment the interaction step of every
+/// world, then each agent's segment block as `iterate` runs it. Returns each agent's K new
+/// scores. A scene of one agent (or weights without interaction blocks) runs `iterate`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn iterate_joint<const FMA: bool, S: Simd, const OB: usize>(
+    fw: &FusedWeights,
+    config: &ModelConfig,
+    batch: &SceneBatch,
+    index: &LaneIndex,
+    scene: usize,
+    states: &mut [FusedState],
+    iteration: usize,
+    scratch: &mut Scratch,
+) -> Vec<Vec<f32>> {
+    let agents = batch.agent_range(scene);
+    if states.len() == 1 || fw.interaction.len() < config.segments {
+        return agents
+            .zip(states.iter_mut())
+            .map(|(a, state)| {
+                iterate::<FMA, S, OB>(fw, config, batch, index, a, state, iteration, scratch)
+            })
+            .collect();
+    }
+    let mut passes: Vec<AgentPass> = agents
+        .clone()
+        .zip(states.iter())
+        .map(|(a, state)| AgentPass::begin(config, batch, a, state, iteration))
         .collect();
-    let radii: Vec<f32> = state
-        .traj
-        .chunks_exact(t * 2)
-        .map(|y| config.radius(iteration, path_length(y)))
-        .collect();
+    let origins: Vec<[f32; 2]> = agents.clone().map(|a| batch.agent_origin[a]).collect();
+    let (k, per_segment) = (batch.modes, config.steps_per_segment());
+    let count = states.len();
+    let mut headings = vec![(0.0f32, 0.0f32); count];
+    for segment in 0..config.segments {
+        let first = segment * per_segment;
+        for mode in 0..k {
+            for (h, pass) in headings.iter_mut().zip(&passes) {
+                *h = anchor(&pass.scene_trajs[mode], config, segment)
+                    .heading
+                    .sin_cos();
+            }
+            let features = |a: usize, b: usize| {
+                let g = pair_geometry(
+                    (&passes[a].scene_trajs[mode], origins[a]),
+                    (&passes[b].scene_trajs[mode], origins[b]),
+                    first..first + per_segment,
+                );
+                pair_feature(&g, headings[a], first, per_segment)
+            };
+            let mut rows: Vec<&mut [f32]> = states
+                .iter_mut()
+                .map(|state| &mut state.x[mode * W..(mode + 1) * W])
+                .collect();
+            interact::<FMA, OB>(
+                &fw.interaction[segment],
+                config.num_heads,
+                &mut rows,
+                features,
+                &mut scratch.interact,
+            );
+        }
+        for (pass, state) in passes.iter_mut().zip(states.iter_mut()) {
+            pass.segment_block::<FMA, S, OB>(fw, config, batch, index, state, segment, scratch);
+        }
+    }
+    passes
+        .into_iter()
+        .zip(states.iter_mut())
+        .map(|(pass, state)| pass.finish::<FMA, OB>(fw, state))
+        .collect()
+}
 
-    let mut rows = Rows::new(k, per_segment);
-    let mut qk = vec![0.0f32; heads * W];
-    let mut offsets = vec![0.0f32; k * t * 2];
-    let x = &mut state.x;
-    for (segment, block) in fw.blocks.iter().enumerate().take(n) {
+/// One agent's iteration in pieces (`iterate` runs them in order; `iterate_joint` puts the
+/// interaction steps between the segments): what the iteration's start fixes, one segment
+/// block over all K modes, the head.
+struct AgentPass {
+    agent: usize,
+    iteration: usize,
+    /// Per mode the trajectory at the iteration's start, scene frame, and the radius.
+    scene_trajs: Vec<Vec<[f32; 2]>>,
+    radii: Vec<f32>,
+    rows: Rows,
+    qk: Vec<f32>,
+    /// `[K, T, 2]` offsets, added to the trajectories at the end.
+    offsets: Vec<f32>,
+}
+
+impl AgentPass {
+    #[inline(always)]
+    fn begin(
+        config: &ModelConfig,
+        batch: &SceneBatch,
+        s: usize,
+        state: &FusedState,
+        iteration: usize,
+    ) -> Self {
+        let (k, t) = (batch.modes, batch.steps);
+        let (origin, heading) = (batch.agent_origin[s], batch.agent_heading[s]);
+        // Anchors and radii come from the trajectories as they were at the iteration's start.
+        Self {
+            agent: s,
+            iteration,
+            scene_trajs: state
+                .traj
+                .chunks_exact(t * 2)
+                .map(|y| to_scene_frame(y, origin, heading))
+                .collect(),
+            radii: state
+                .traj
+                .chunks_exact(t * 2)
+                .map(|y| config.radius(iteration, path_length(y)))
+                .collect(),
+            rows: Rows::new(k, config.steps_per_segment()),
+            qk: vec![0.0f32; config.num_heads * W],
+            offsets: vec![0.0f32; k * t * 2],
+        }
+    }
+
+    /// Segment block `segment` on all K modes of the agent: retrieval and attention per mode,
+    /// the dense layers on all modes at once, the segment's offsets and scales.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn segment_block<const FMA: bool, S: Simd, const OB: usize>(
+        &mut self,
+        fw: &FusedWeights,
+        config: &ModelConfig,
+        batch: &SceneBatch,
+        index: &LaneIndex,
+        state: &mut FusedState,
+        segment: usize,
+        scratch: &mut Scratch,
+    ) {
+        let (k, t) = (batch.modes, batch.steps);
+        let (n, per_segment, heads) = (
+            config.segments,
+            config.steps_per_segment(),
+            config.num_heads,
+        );
+        let (iteration, s) = (self.iteration, self.agent);
+        let pos = fw.pos(iteration + 1);
+        let lanes = batch.agent_lanes(s);
+        let lane_positions = &batch.lanes.positions[lanes.clone()];
+        let origin = batch.agent_origin[s];
+        let block = &fw.blocks[segment];
+        let (rows, qk) = (&mut self.rows, &mut self.qk);
+        let x = &mut state.x;
         norm_rows(x, &mut rows.xn, &block.norm1);
         block.lin_q.apply_rows::<FMA, OB>(&rows.xn, &mut rows.q);
         for mode in 0..k {
-            let anchor = anchor(&scene_trajs[mode], config, segment);
+            let anchor = anchor(&self.scene_trajs[mode], config, segment);
             index.neighbours_into(
                 lane_positions,
                 anchor.position,
-                radii[mode],
+                self.radii[mode],
                 lanes.start,
                 &mut scratch.neighbours,
             );
             state.edges[(iteration * n + segment) * k + mode] = scratch.neighbours.len() as i32;
-            fold_query(block, &rows.q[mode * W..(mode + 1) * W], heads, &mut qk);
+            fold_query(block, &rows.q[mode * W..(mode + 1) * W], heads, qk);
             let m: &mut [f32; W] = match (&mut rows.m[mode * W..(mode + 1) * W]).try_into() {
                 Ok(m) => m,
                 Err(_) => continue,
             };
-            attend::<FMA, S, OB>(block, heads, anchor, origin, &batch.lanes, &qk, scratch, m);
+            attend::<FMA, S, OB>(block, heads, anchor, origin, &batch.lanes, qk, scratch, m);
         }
 
         // Gated update, output projection, feed-forward.
@@ -246,38 +374,49 @@ pub fn iterate<const FMA: bool, S: Simd, const OB: usize>(
         let width = 2 * per_segment;
         for mode in 0..k {
             let first = (mode * t + segment * per_segment) * 2;
-            offsets[first..first + width]
+            self.offsets[first..first + width]
                 .copy_from_slice(&rows.loc[mode * width..(mode + 1) * width]);
             state.scale[first..first + width]
                 .copy_from_slice(&rows.scale[mode * width..(mode + 1) * width]);
         }
     }
 
-    // Logits, then the score GRU and head.
-    add_pos(x, pos, &mut rows.decoder_in);
-    let hidden = &mut rows.hidden[..k * W];
-    fw.logit
-        .apply_rows::<FMA, OB>(&rows.decoder_in, hidden, &mut state.pi);
-    fw.gru_input.apply_rows::<FMA, OB>(x, &mut rows.gi);
-    fw.gru_hidden.apply_rows::<FMA, OB>(&state.h, &mut rows.gh);
-    for (mode, h) in state.h.chunks_exact_mut(W).enumerate() {
-        let (gi, gh) = (
-            &rows.gi[mode * 3 * W..(mode + 1) * 3 * W],
-            &rows.gh[mode * 3 * W..(mode + 1) * 3 * W],
-        );
-        for j in 0..W {
-            let r = sigmoid(gi[j] + gh[j]);
-            let z = sigmoid(gi[W + j] + gh[W + j]);
-            let nn = (gi[2 * W + j] + r * gh[2 * W + j]).tanh();
-            h[j] = (1.0 - z) * nn + z * h[j];
+    /// Logits, the score GRU and head, then the trajectories move by the offsets; the K new
+    /// scores.
+    #[inline(always)]
+    fn finish<const FMA: bool, const OB: usize>(
+        mut self,
+        fw: &FusedWeights,
+        state: &mut FusedState,
+    ) -> Vec<f32> {
+        let k = state.pi.len();
+        let pos = fw.pos(self.iteration + 1);
+        let (rows, x) = (&mut self.rows, &state.x);
+        add_pos(x, pos, &mut rows.decoder_in);
+        let hidden = &mut rows.hidden[..k * W];
+        fw.logit
+            .apply_rows::<FMA, OB>(&rows.decoder_in, hidden, &mut state.pi);
+        fw.gru_input.apply_rows::<FMA, OB>(x, &mut rows.gi);
+        fw.gru_hidden.apply_rows::<FMA, OB>(&state.h, &mut rows.gh);
+        for (mode, h) in state.h.chunks_exact_mut(W).enumerate() {
+            let (gi, gh) = (
+                &rows.gi[mode * 3 * W..(mode + 1) * 3 * W],
+                &rows.gh[mode * 3 * W..(mode + 1) * 3 * W],
+            );
+            for j in 0..W {
+                let r = sigmoid(gi[j] + gh[j]);
+                let z = sigmoid(gi[W + j] + gh[W + j]);
+                let nn = (gi[2 * W + j] + r * gh[2 * W + j]).tanh();
+                h[j] = (1.0 - z) * nn + z * h[j];
+            }
         }
+        add_pos(&state.h, pos, &mut rows.decoder_in);
+        let mut out = vec![0.0f32; k];
+        fw.score_head
+            .apply_rows::<FMA, OB>(&rows.decoder_in, hidden, &mut out);
+        for (y, dy) in state.traj.iter_mut().zip(&self.offsets) {
+            *y += dy;
+        }
+        out.iter().map(|v| (v.tanh() + 1.0) / 2.0).collect()
     }
-    add_pos(&state.h, pos, &mut rows.decoder_in);
-    let mut out = vec![0.0f32; k];
-    fw.score_head
-        .apply_rows::<FMA, OB>(&rows.decoder_in, hidden, &mut out);
-    for (y, dy) in state.traj.iter_mut().zip(&offsets) {
-        *y += dy;
-    }
-    out.iter().map(|v| (v.tanh() + 1.0) / 2.0).collect()
 }

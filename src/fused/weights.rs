@@ -3,6 +3,7 @@
 //! layers stacked into one 128 x 64 product, the biases that are constant per anchor summed, and
 //! the three categorical embeddings pre-added into one 12-row table.
 
+use super::interact::FusedInteraction;
 use super::kernels::{W, layer_norm_row, matmul, matvec, relu};
 use super::tile::Blocked;
 use crate::model::{HIDDEN, LayerNorm, Linear, Mlp, SegmentBlock, Weights};
@@ -240,6 +241,8 @@ pub struct FusedWeights {
     pub gru_input: Dense,
     pub gru_hidden: Dense,
     pub score_head: DenseMlp,
+    /// The joint model's interaction blocks (empty for official weights).
+    pub interaction: Vec<FusedInteraction>,
 }
 
 impl FusedWeights {
@@ -254,6 +257,7 @@ impl FusedWeights {
             gru_input: Dense::new(&w.score_gru.input),
             gru_hidden: Dense::new(&w.score_gru.hidden),
             score_head: DenseMlp::new(&w.score_head),
+            interaction: w.interaction.iter().map(FusedInteraction::new).collect(),
         }
     }
 

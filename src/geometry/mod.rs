@@ -2,11 +2,14 @@
 //! (docs/model.md, "Frames" and iteration steps 1-3), and the per-scene spatial index that answers
 //! retrieval exactly as the linear scan does (`lane_index`). Retrieval is decided in f32 exactly
 //! as the official code decides it: trajectories stay f32, the scene-frame transform and every
-//! distance are f32, the test is a strict `<`.
+//! distance are f32, the test is a strict `<`. The joint model's pair geometry (`pairs`, the
+//! closest step of two agents of one world) is decided the same way.
 
 mod lane_index;
+mod pairs;
 
 pub use lane_index::LaneIndex;
+pub use pairs::{PairGeometry, closest_step, pair_geometry, squared_distance, step_displacement};
 
 use crate::model::ModelConfig;
 

@@ -9,9 +9,12 @@
 //!   [H, H] shape, each gate block of `weight_hh` orthogonal, biases 0.
 //!
 //! Each parameter draws from its own stream (its position in the parameter table), so the value
-//! of one parameter does not depend on the sizes of the others.
+//! of one parameter does not depend on the sizes of the others. The joint model's interaction
+//! blocks (docs/joint.md) come last in the table and follow the same scheme (Linear weights,
+//! `out_proj` included, xavier-uniform; LayerNorms 1 and 0).
 
 use super::config::{HIDDEN, ModelConfig};
+use super::joint::ModelFamily;
 use super::weights::Weights;
 use crate::rng::StableRng;
 use crate::tensor_file::TensorWriter;
@@ -20,13 +23,17 @@ use crate::tensor_file::TensorWriter;
 /// (metadata `trained` = "false", the preset `config` and the command that makes it).
 pub fn untrained_file(weights: &Weights, config: &str, seed: u64) -> TensorWriter {
     let mut writer = weights.to_writer();
+    let model = match weights.family() {
+        ModelFamily::Official => String::new(),
+        family => format!(" --model {family}"),
+    };
     writer
         .metadata("trained", "false")
         .metadata("config", config)
         .metadata("seed", seed.to_string())
         .metadata(
             "init",
-            format!("smartrefine init-weights --config {config} --seed {seed}"),
+            format!("smartrefine init-weights --config {config}{model} --seed {seed}"),
         );
     writer
 }
@@ -34,12 +41,19 @@ pub fn untrained_file(weights: &Weights, config: &str, seed: u64) -> TensorWrite
 impl Weights {
     /// A model of `config` initialised from `seed`.
     pub fn initialised(config: ModelConfig, seed: u64) -> Weights {
-        initialised(config, seed)
+        initialised(config, ModelFamily::Official, seed)
+    }
+
+    /// A model of `family` and `config` initialised from `seed`; its official parameters are
+    /// those of the official model of that seed (the interaction blocks draw from the streams
+    /// after them).
+    pub fn initialised_of(config: ModelConfig, family: ModelFamily, seed: u64) -> Weights {
+        initialised(config, family, seed)
     }
 }
 
-fn initialised(config: ModelConfig, seed: u64) -> Weights {
-    let mut weights = Weights::zeros(config);
+fn initialised(config: ModelConfig, family: ModelFamily, seed: u64) -> Weights {
+    let mut weights = Weights::zeros_of(config, family);
     let mut stream = 0u64;
     weights.visit(&mut |name, shape, data| {
         stream += 1;
@@ -142,6 +156,20 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_joint_model_holds_the_official_model_of_its_seed() {
+        let joint = initialised(config(), ModelFamily::Joint, 5);
+        assert!(joint.is_joint() && joint.interaction.len() == 2);
+        assert_eq!(
+            joint.official(),
+            initialised(config(), ModelFamily::Official, 5)
+        );
+        let b = &joint.interaction[1];
+        assert!(b.edge_norm.weight.iter().all(|&v| v == 1.0));
+        assert!(b.out_proj.weight.iter().any(|&v| v != 0.0));
+        assert!(b.out_proj.bias.iter().all(|&v| v == 0.0));
     }
 
     #[test]

@@ -6,6 +6,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 use super::config::{HIDDEN, ModelConfig};
+use super::joint::{FAMILY_KEY, InteractionBlock, ModelFamily};
 use super::layers::{GruCell, LayerNorm, Linear, Mlp};
 use crate::tensor_file::{FileError, TensorFile, TensorProblem, TensorSource, TensorWriter};
 
@@ -106,6 +107,9 @@ pub struct Weights {
     pub score_gru: GruCell,
     /// `refine_score_decoder.1.pi`: quality score before `(tanh + 1) / 2`.
     pub score_head: Mlp,
+    /// `interact_encoder.<s>` for s = 0..N in a joint model (docs/joint.md); empty in an
+    /// official one.
+    pub interaction: Vec<InteractionBlock>,
 }
 
 type Visitor<'a> = dyn FnMut(&str, &[usize], &mut Vec<f32>) + 'a;
@@ -131,9 +135,39 @@ fn visit_mlp(v: &mut Visitor, name: &str, m: &mut Mlp) {
     visit_linear(v, &format!("{name}.3"), &mut m.second);
 }
 
+fn visit_interaction(v: &mut Visitor, name: &str, b: &mut InteractionBlock) {
+    visit_mlp(v, &format!("{name}.edge_embed"), &mut b.edge_embed);
+    visit_norm(v, &format!("{name}.norm"), &mut b.norm);
+    visit_linear(v, &format!("{name}.lin_src"), &mut b.lin_src);
+    visit_norm(v, &format!("{name}.edge_norm"), &mut b.edge_norm);
+    visit_linear(v, &format!("{name}.lin_q"), &mut b.lin_q);
+    visit_linear(v, &format!("{name}.lin_k"), &mut b.lin_k);
+    visit_linear(v, &format!("{name}.lin_v"), &mut b.lin_v);
+    visit_linear(v, &format!("{name}.lin_ih"), &mut b.lin_ih);
+    visit_linear(v, &format!("{name}.lin_hh"), &mut b.lin_hh);
+    // The projection has no bias: only its weight is a parameter.
+    let out = &mut b.out_proj;
+    v(
+        &format!("{name}.out_proj.weight"),
+        &[out.outputs, out.inputs],
+        &mut out.weight,
+    );
+}
+
 impl Weights {
     /// A model of the given configuration with every parameter zero.
     pub fn zeros(config: ModelConfig) -> Self {
+        Self::zeros_of(config, ModelFamily::Official)
+    }
+
+    /// A model of `family` and the given configuration with every parameter zero.
+    pub fn zeros_of(config: ModelConfig, family: ModelFamily) -> Self {
+        let interaction = match family {
+            ModelFamily::Official => Vec::new(),
+            ModelFamily::Joint => (0..config.segments)
+                .map(|_| InteractionBlock::zeros())
+                .collect(),
+        };
         let h = HIDDEN;
         let seg_out = 2 * config.steps_per_segment();
         Self {
@@ -147,7 +181,31 @@ impl Weights {
             logit: Mlp::zeros(h, h, 1),
             score_gru: GruCell::zeros(h, h),
             score_head: Mlp::zeros(h, h, 1),
+            interaction,
             config,
+        }
+    }
+
+    /// The model family: joint where the weights hold interaction blocks.
+    pub fn family(&self) -> ModelFamily {
+        if self.interaction.is_empty() {
+            ModelFamily::Official
+        } else {
+            ModelFamily::Joint
+        }
+    }
+
+    /// Whether these are joint weights (docs/joint.md).
+    pub fn is_joint(&self) -> bool {
+        self.family() == ModelFamily::Joint
+    }
+
+    /// The official model inside these weights: the same parameters without the interaction
+    /// blocks (what a joint model computes on scenes of one agent).
+    pub fn official(&self) -> Weights {
+        Weights {
+            interaction: Vec::new(),
+            ..self.clone()
         }
     }
 
@@ -229,6 +287,11 @@ impl Weights {
             &mut gru.hidden.bias,
         );
         visit_mlp(v, "refine_score_decoder.1.pi", &mut self.score_head);
+        // After every official parameter, so that a joint model initialised from a seed holds
+        // the official model of that seed (`Weights::initialised` streams by position).
+        for (s, b) in self.interaction.iter_mut().enumerate() {
+            visit_interaction(v, &format!("interact_encoder.{s}"), b);
+        }
     }
 
     /// Number of scalar parameters.
@@ -258,7 +321,8 @@ impl Weights {
             .map(|n| (n.strip_prefix(CHECKPOINT_PREFIX).unwrap_or(n), n.as_str()))
             .collect();
         let config = infer_config(file, &names)?;
-        let mut weights = Self::zeros(config);
+        let family = family_of(file)?;
+        let mut weights = Self::zeros_of(config, family);
         let mut used = BTreeSet::new();
         let mut first_error: Option<FileError> = None;
         weights.visit(&mut |name, shape, data| {
@@ -276,10 +340,17 @@ impl Weights {
         if let Some(e) = first_error {
             return Err(e);
         }
-        if let Some((_, stored)) = names.iter().find(|(bare, _)| !used.contains(**bare)) {
+        if let Some((bare, stored)) = names.iter().find(|(bare, _)| !used.contains(**bare)) {
             let shape = file.shape(stored).unwrap_or_default();
             let problem =
-                format!("unexpected tensor of shape {shape:?}: not a parameter of this model");
+                if family == ModelFamily::Official && bare.starts_with("interact_encoder.") {
+                    format!(
+                        "unexpected tensor of shape {shape:?}: a parameter of the joint model, but \
+                     the file's metadata does not say `{FAMILY_KEY} = joint`"
+                    )
+                } else {
+                    format!("unexpected tensor of shape {shape:?}: not a parameter of this model")
+                };
             return Err(TensorProblem::new(*stored, problem).in_file(file.label()));
         }
         Ok(weights)
@@ -301,7 +372,22 @@ impl Weights {
         if let Some(k) = c.num_modes {
             writer.metadata("num_modes", k.to_string());
         }
+        if self.is_joint() {
+            writer.metadata(FAMILY_KEY, ModelFamily::Joint.name());
+        }
         writer
+    }
+}
+
+/// The family the metadata `model` names (absent: official).
+fn family_of(file: &dyn TensorSource) -> Result<ModelFamily, FileError> {
+    match file.metadata().get(FAMILY_KEY) {
+        None => Ok(ModelFamily::Official),
+        Some(text) => ModelFamily::parse(text).ok_or_else(|| FileError::Metadata {
+            path: file.label().to_string(),
+            key: FAMILY_KEY.to_string(),
+            problem: format!("`{text}` names no model family (expected official or joint)"),
+        }),
     }
 }
 

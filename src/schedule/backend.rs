@@ -31,6 +31,12 @@ pub trait Backend: Send {
     /// One line naming the device and adapter that computes.
     fn describe(&self) -> String;
 
+    /// Whether this backend refines the agents of a scene together (joint weights,
+    /// docs/joint.md): the scheduler then decides per scene and runs whole scenes.
+    fn joint(&self) -> bool {
+        false
+    }
+
     /// The most scenes this backend takes in one batch; larger inputs are run in chunks.
     fn max_batch_scenes(&self, _batch: &SceneBatch) -> usize {
         usize::MAX

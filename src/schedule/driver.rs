@@ -4,9 +4,11 @@
 //! decides for it alone. Under a budget each round refines only the lowest-scored running agents
 //! its share of the budget pays for. Large batches run in chunks of whole scenes; without a
 //! budget agents are independent, so chunking never changes a result; with one, each chunk gets
-//! the budget of its own agents (see `refine`).
+//! the budget of its own agents (see `refine`). A joint backend (docs/joint.md) is scheduled per
+//! scene instead (`schedule::joint`).
 
 use super::backend::Backend;
+use super::joint::{check_joint_scenes, refine_chunk_joint};
 use super::policy::Policy;
 use crate::error::{Error, Result};
 use crate::metrics::{probabilities, softmax};
@@ -40,6 +42,9 @@ pub fn refine(
     batch
         .check_model(config)
         .map_err(|p| Error::input("scene batch", p))?;
+    if backend.joint() {
+        check_joint_scenes(batch)?;
+    }
     let chunk = backend.max_batch_scenes(batch).max(1);
     if batch.scenes() <= chunk {
         return refine_chunk(backend, config, batch, policy);
@@ -64,6 +69,9 @@ fn refine_chunk(
     batch: &SceneBatch,
     policy: &Policy,
 ) -> Result<RefineOutput> {
+    if backend.joint() {
+        return refine_chunk_joint(backend, config, batch, policy);
+    }
     let (s, k, n) = (batch.agents(), batch.modes, policy.max_iterations);
     let mut out = RefineOutput::new(s, k, batch.steps, config.segments, n);
     if s == 0 {
@@ -141,7 +149,7 @@ fn lowest_scored(running: &[u32], score: &[f32], quota: u64) -> Vec<u32> {
 }
 
 /// A scene that ran no iteration returns its proposals, scale NaN, and `log(prob)` (or 0) logits.
-fn keep_proposals_where_not_run(batch: &SceneBatch, out: &mut RefineOutput) {
+pub(super) fn keep_proposals_where_not_run(batch: &SceneBatch, out: &mut RefineOutput) {
     let (k, per) = (batch.modes, batch.modes * batch.steps * 2);
     for scene in 0..batch.agents() {
         if out.iterations[scene] != 0 {

@@ -3,11 +3,13 @@
 
 mod backend;
 mod driver;
+mod joint;
 mod per_scene;
 mod policy;
 
 pub use backend::{Backend, Iterated};
 pub use driver::refine;
+pub use joint::{AgentReduce, DEFAULT_AGENT_REDUCE, check_joint_scenes};
 pub(crate) use per_scene::scene_output;
 pub use per_scene::{PerSceneBackend, SceneKernel, SceneOutput, SceneStates};
 pub use policy::{

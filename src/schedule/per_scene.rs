@@ -3,7 +3,8 @@
 //! agents an iteration runs picked from the scheduler's active list (checked ascending and
 //! unique, so that no agent is dropped or run twice), and every state written into the output at
 //! the end. The paths differ only in how they prepare, start and iterate (`SceneKernel`); the
-//! word "scene" in the names below is the scheduler's row, an agent.
+//! word "scene" in the names below is the scheduler's row, an agent. With joint weights a scene's
+//! agents iterate together (`SceneKernel::iterate_agents`), in parallel over scenes.
 
 use rayon::prelude::*;
 
@@ -101,6 +102,64 @@ impl<S: SceneOutput + Send> SceneStates<S> {
         Ok(Iterated::from_scenes(results))
     }
 
+    /// Runs `step` on the whole scenes whose agents `active` names (checked as `select` checks;
+    /// an active list holding part of a scene is an error), in parallel over scenes with one
+    /// `scratch()` per worker; `step` gets the scene and its agents' states in agent order and
+    /// returns each agent's scores. Returns the scores and logits in `active`'s order.
+    pub fn iterate_scenes<T>(
+        &mut self,
+        batch: &SceneBatch,
+        active: &[u32],
+        scratch: impl Fn() -> T + Sync + Send,
+        step: impl Fn(&mut T, usize, &mut [S]) -> Vec<Vec<f32>> + Sync + Send,
+    ) -> Result<Iterated> {
+        self.select(active)?;
+        let mut scenes = Vec::new();
+        let mut at = 0;
+        while at < active.len() {
+            let scene = batch.scene_of(active[at] as usize);
+            let range = batch.agent_range(scene);
+            let whole = active[at..]
+                .iter()
+                .take(range.len())
+                .map(|&a| a as usize)
+                .eq(range.clone());
+            if !whole {
+                return Err(Error::Device(format!(
+                    "the joint model refines the agents of a scene together, but the scheduler \
+                     asked for part of scene {scene} (agents {}..{})",
+                    range.start, range.end
+                )));
+            }
+            scenes.push((scene, range.clone()));
+            at += range.len();
+        }
+        let mut rest: &mut [S] = &mut self.states;
+        let mut offset = 0;
+        let mut jobs = Vec::with_capacity(scenes.len());
+        for (scene, range) in scenes {
+            let (_, tail) = std::mem::take(&mut rest).split_at_mut(range.start - offset);
+            let (agents, tail) = tail.split_at_mut(range.len());
+            jobs.push((scene, agents));
+            rest = tail;
+            offset = range.end;
+        }
+        let results: Vec<Vec<(Vec<f32>, Vec<f32>)>> = jobs
+            .into_par_iter()
+            .map_init(&scratch, |scratch, (scene, states)| {
+                let scores = step(scratch, scene, states);
+                scores
+                    .into_iter()
+                    .zip(states.iter())
+                    .map(|(q, state)| (q, state.pi().to_vec()))
+                    .collect()
+            })
+            .collect();
+        Ok(Iterated::from_scenes(
+            results.into_iter().flatten().collect(),
+        ))
+    }
+
     /// Writes every scene's state into `out` and drops the states.
     pub fn finish(&mut self, batch: &SceneBatch, out: &mut RefineOutput) {
         let (k, per) = (batch.modes, batch.modes * batch.steps * 2);
@@ -147,6 +206,28 @@ pub trait SceneKernel: Send {
         state: &mut Self::State,
         iteration: usize,
     ) -> Vec<f32>;
+    /// Whether the agents of a scene iterate together (the joint model, docs/joint.md): the
+    /// backend then runs whole scenes through `iterate_agents`.
+    fn joint(&self) -> bool {
+        false
+    }
+    /// Iteration `iteration` for the agents of (true) scene `scene` together, `states` theirs
+    /// in agent order: each agent's K new scores. By default each agent alone.
+    fn iterate_agents(
+        &self,
+        shared: &Self::Shared,
+        scratch: &mut Self::Scratch,
+        batch: &SceneBatch,
+        scene: usize,
+        states: &mut [Self::State],
+        iteration: usize,
+    ) -> Vec<Vec<f32>> {
+        batch
+            .agent_range(scene)
+            .zip(states)
+            .map(|(a, state)| self.iterate_scene(shared, scratch, batch, a, state, iteration))
+            .collect()
+    }
 }
 
 /// The `Backend` of a per-scene CPU path: its kernel and the batch's scene states.
@@ -178,6 +259,10 @@ impl<K: SceneKernel + Sync> Backend for PerSceneBackend<K> {
         self.kernel.describe()
     }
 
+    fn joint(&self) -> bool {
+        self.kernel.joint()
+    }
+
     fn start(&mut self, batch: &SceneBatch, max_iterations: usize) -> Result<Vec<f32>> {
         let kernel = &self.kernel;
         self.shared = Some(kernel.prepare(batch));
@@ -198,6 +283,16 @@ impl<K: SceneKernel + Sync> Backend for PerSceneBackend<K> {
                 "an iteration was asked of a backend that was not started".into(),
             ));
         };
+        if kernel.joint() {
+            return self.states.iterate_scenes(
+                batch,
+                active,
+                || kernel.scratch(),
+                |scratch, scene, states| {
+                    kernel.iterate_agents(shared, scratch, batch, scene, states, iteration)
+                },
+            );
+        }
         self.states.iterate(
             active,
             || kernel.scratch(),

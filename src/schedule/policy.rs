@@ -5,6 +5,7 @@
 use std::fmt;
 use std::str::FromStr;
 
+use super::joint::AgentReduce;
 use crate::error::{Error, ParseError, Result};
 
 /// How a scene's K per-mode quality scores are reduced to one decision score.
@@ -270,6 +271,9 @@ pub struct Policy {
     pub split: BudgetSplit,
     /// When a running scene stops.
     pub stop: StopRule,
+    /// With joint weights (docs/joint.md), how the agents' reduced scores of a scene become
+    /// the scene's one score; unused by the official model, where each agent decides alone.
+    pub agents: AgentReduce,
 }
 
 impl Policy {
@@ -291,6 +295,7 @@ impl Policy {
             budget: None,
             split: BudgetSplit::default(),
             stop: StopRule::default(),
+            agents: AgentReduce::default(),
         }
     }
 

@@ -18,6 +18,7 @@ mod cpu_parity;
 mod demo;
 mod docs;
 mod fused_parity;
+mod joint;
 mod multi_agent;
 mod shipped_weights;
 mod stop_rule;
