@@ -104,7 +104,8 @@ pub fn interact(
 pub struct Interaction<'a> {
     pub segment: usize,
     pub mode: usize,
-    /// `t*` of every ordered pair, `[A][A]` row-major (query, source); the diagonal is 0.
+    /// `t*` (a step of the trajectory, counted from its first) of every ordered pair, `[A][A]`
+    /// row-major (query, source); the diagonal is 0.
     pub closest: &'a [usize],
 }
 

@@ -126,7 +126,7 @@ mod tests {
 
     #[test]
     fn follows_the_official_scheme() {
-        let w = initialised(config(), 0);
+        let w = Weights::initialised(config(), 0);
         assert!(w.pos_embed.iter().all(|&v| v == 0.0));
         assert!(w.fc_encoder.bias.iter().all(|&v| v == 0.0));
         let bound = (6.0f32 / (128.0 + 64.0)).sqrt();
@@ -174,7 +174,13 @@ mod tests {
 
     #[test]
     fn a_seed_gives_one_model() {
-        assert_eq!(initialised(config(), 3), initialised(config(), 3));
-        assert_ne!(initialised(config(), 3), initialised(config(), 4));
+        assert_eq!(
+            Weights::initialised(config(), 3),
+            Weights::initialised(config(), 3)
+        );
+        assert_ne!(
+            Weights::initialised(config(), 3),
+            Weights::initialised(config(), 4)
+        );
     }
 }

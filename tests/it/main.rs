@@ -19,6 +19,7 @@ mod demo;
 mod docs;
 mod fused_parity;
 mod joint;
+mod joint_parity;
 mod multi_agent;
 mod shipped_weights;
 mod stop_rule;
