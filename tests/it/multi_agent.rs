@@ -1,14 +1,16 @@
 //! Multi-agent scene batches: agents that share their scene's map compute exactly what they
 //! compute as one-agent scenes with that map (bit for bit, on the CPU paths, fixed, adaptive and
 //! under a budget); files with `agent_offsets` round-trip and stream by whole scenes; a broken
-//! multi-agent batch is refused naming the tensor, by the engine and by the file reader.
+//! multi-agent batch is refused naming the tensor, by the engine and by the file reader; and the
+//! official model run agent by agent (tests/fixtures/agents) is reproduced.
 
-use crate::common::{bits, fixture, grouped, scenes, scratch};
+use crate::common::{assert_official, assert_same, fixture, grouped, scenes, scratch};
+use crate::cpu_adaptive::check_against_official;
 use smartrefine::Error;
 use smartrefine::engine::{Device, Engine};
 use smartrefine::model::Weights;
-use smartrefine::scene::{RefineOutput, SceneBatch, SceneFile, read_batch, write_batch};
-use smartrefine::schedule::Policy;
+use smartrefine::scene::{SceneBatch, SceneFile, read_batch, write_batch};
+use smartrefine::schedule::{Policy, ScoreReduce, StopRule};
 
 /// 32 agents of bench32 in scenes of 1 to 5 agents.
 const SIZES: [usize; 10] = [1, 3, 2, 5, 4, 1, 4, 3, 5, 4];
@@ -16,15 +18,6 @@ const SIZES: [usize; 10] = [1, 3, 2, 5, 4, 1, 4, 3, 5, 4];
 fn engine(device: Device) -> Engine {
     let weights = Weights::load(&fixture("bench32.weights.safetensors")).expect("weights");
     Engine::new(weights, device).expect("engine")
-}
-
-fn assert_same(what: &str, a: &RefineOutput, b: &RefineOutput) {
-    assert_eq!(bits(&a.traj), bits(&b.traj), "{what}: traj");
-    assert_eq!(bits(&a.scale), bits(&b.scale), "{what}: scale");
-    assert_eq!(bits(&a.pi), bits(&b.pi), "{what}: pi");
-    assert_eq!(bits(&a.scores), bits(&b.scores), "{what}: scores");
-    assert_eq!(a.iterations, b.iterations, "{what}: iterations");
-    assert_eq!(a.edges, b.edges, "{what}: edges");
 }
 
 #[test]
@@ -56,6 +49,35 @@ fn agents_sharing_a_map_equal_one_agent_scenes_on_every_cpu_path() {
                 );
             }
         }
+    }
+}
+
+/// The official model agent by agent (tests/fixtures/agents: scenes of 1, 3 and 6 agents over
+/// shared lanes, the official code run once per agent as a one-agent scene with its scene's
+/// lanes, scripts/make_agents_fixture.py): the reference and fused paths refine the multi-agent
+/// batch to those outputs, fixed and adaptive (each agent stopping where Algorithm 1 on the
+/// official scores stops it).
+#[test]
+fn agents_sharing_a_map_reproduce_the_official_model_agent_by_agent() {
+    let batch = scenes("agents");
+    let sizes: Vec<usize> = (0..batch.scenes())
+        .map(|s| batch.agent_range(s).len())
+        .collect();
+    assert_eq!(sizes, [1, 3, 6]);
+    let weights = Weights::load(&fixture("agents.weights.safetensors")).expect("weights");
+    let adaptive = Policy {
+        reduce: ScoreReduce::Mean,
+        stop: StopRule::Fall,
+        ..Policy::adaptive(0.7, 5)
+    };
+    for device in [Device::Reference, Device::Cpu] {
+        let mut engine = Engine::new(weights.clone(), device).expect("engine");
+        let out = engine.refine(&batch, &Policy::fixed(5)).expect("fixed");
+        assert_eq!(out.agents(), 10);
+        assert_official(&format!("agents {device}"), &out, "agents");
+        let out = engine.refine(&batch, &adaptive).expect("adaptive");
+        // (skipped, stopped early, ran all 5), worked out from the official scores.
+        assert_eq!(check_against_official("agents", &out, &adaptive), (3, 7, 0));
     }
 }
 
@@ -138,4 +160,64 @@ fn broken_multi_agent_batches_are_refused_naming_the_tensor() {
         assert_eq!(tensor, want, "{what}: {problem}");
         assert!(problem.contains(words), "{what}: {problem}");
     }
+}
+
+/// `bench --one-agent-baseline` on a multi-agent file: agents/s, the map's bytes per scene, and
+/// the same agents as one-agent scenes (each with a copy of its scene's lanes) beside them.
+#[test]
+fn bench_reports_agents_and_the_one_agent_baseline() {
+    let weights = fixture("agents.weights.safetensors");
+    let scenes = fixture("agents.scenes.safetensors");
+    let (ok, out, err) = crate::common::smartrefine(&[
+        "bench",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--scenes",
+        scenes.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--fixed",
+        "--repeat",
+        "2",
+        "--one-agent-baseline",
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let json: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(
+        (json["scenes"].as_u64(), json["agents"].as_u64()),
+        (Some(3), Some(10))
+    );
+    assert!(
+        json["agents_per_sec"].as_f64().is_some_and(|v| v > 0.0),
+        "{out}"
+    );
+    // 240, 240 and 294 lane points of 19 bytes, once per scene; one copy per agent alone.
+    let bytes = 19.0 * (240 + 240 + 294) as f64;
+    assert_eq!(json["map_bytes_per_scene"].as_f64(), Some(bytes / 3.0));
+    let baseline = &json["one_agent_baseline"];
+    assert_eq!(baseline["lane_point_bytes"].as_f64(), Some(bytes));
+    assert_eq!(
+        baseline["one_agent_lane_point_bytes"].as_u64(),
+        Some(19 * (240 + 3 * 240 + 6 * 294))
+    );
+    assert_eq!(baseline["same_neighbours"], true);
+    let ratio = baseline["time_ratio"].as_f64().unwrap();
+    assert!(ratio.is_finite() && ratio > 0.0, "{out}");
+    // Without the flag, no baseline.
+    let (ok, out, _) = crate::common::smartrefine(&[
+        "bench",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--scenes",
+        scenes.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--repeat",
+        "1",
+        "--json",
+    ]);
+    assert!(ok);
+    let json: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(json["one_agent_baseline"].is_null(), "{out}");
 }
