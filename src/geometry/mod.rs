@@ -3,15 +3,18 @@
 //! retrieval exactly as the linear scan does (`lane_index`; the GPU path's order-keeping box
 //! hierarchy, `lane_boxes`). Retrieval is decided in f32 exactly
 //! as the official code decides it: trajectories stay f32, the scene-frame transform and every
-//! distance are f32, the test is a strict `<`.
+//! distance are f32, the test is a strict `<`. The joint model's pair geometry (`pairs`, the
+//! closest step of two agents of one world) is decided the same way.
 
 mod lane_boxes;
 mod lane_index;
+mod pairs;
 
 pub use lane_boxes::{
     BOX_CHUNK, BOX_MARGIN, BOX_SLACK, LaneBox, LaneBoxes, WalkCost, box_may_hold,
 };
 pub use lane_index::LaneIndex;
+pub use pairs::{PairGeometry, closest_step, pair_geometry, squared_distance, step_displacement};
 
 use crate::model::ModelConfig;
 

@@ -18,6 +18,8 @@ mod cpu_parity;
 mod demo;
 mod docs;
 mod fused_parity;
+mod joint;
+mod joint_parity;
 mod multi_agent;
 mod shipped_weights;
 mod stop_rule;
