@@ -56,7 +56,7 @@ fn main() -> smartrefine::Result<()> {
     };
     let (mut joint_engine, mut official_engine) = (engine(&joint)?, engine(&official)?);
     let policy = Policy::fixed(5);
-    let mut time = |e: &mut Engine| -> smartrefine::Result<f64> {
+    let time = |e: &mut Engine| -> smartrefine::Result<f64> {
         let start = Instant::now();
         e.refine(&batch, &policy)?;
         Ok(start.elapsed().as_secs_f64() / batch.agents() as f64)
