@@ -45,6 +45,7 @@ pub struct RefineArgs {
 #[derive(Default)]
 struct Tally {
     scenes: usize,
+    agents: usize,
     iterations: i64,
     skipped: usize,
     allowed: u64,
@@ -98,7 +99,7 @@ pub fn run(args: RefineArgs) -> Result<()> {
     let s = tally.scenes;
     let budget = match policy.budget {
         Some(b) => format!(
-            " (budget {b}: {} of {} scene-iterations)",
+            " (budget {b}: {} of {} agent-iterations)",
             tally.iterations, tally.allowed
         ),
         None => String::new(),
@@ -108,10 +109,17 @@ pub fn run(args: RefineArgs) -> Result<()> {
     } else {
         String::new()
     };
+    let a = tally.agents;
+    let agents = if a == s {
+        String::new()
+    } else {
+        format!(" ({a} agents)")
+    };
     println!(
-        "refined {s} scenes{shards}: {:.2} iterations on average{budget}, {} skipped, {:.1} ms -> {}",
-        if s > 0 {
-            tally.iterations as f64 / s as f64
+        "refined {s} scenes{agents}{shards}: {:.2} iterations on average per agent{budget}, {} \
+         agents skipped, {:.1} ms -> {}",
+        if a > 0 {
+            tally.iterations as f64 / a as f64
         } else {
             0.0
         },
@@ -121,7 +129,7 @@ pub fn run(args: RefineArgs) -> Result<()> {
     );
     if args.verbose {
         eprintln!(
-            "scenes by iterations run (0..={}): {:?}",
+            "agents by iterations run (0..={}): {:?}",
             policy.max_iterations, tally.histogram
         );
     }
@@ -169,6 +177,7 @@ fn refine_file(
         done(range.len() as u64);
     }
     tally.scenes += s;
+    tally.agents += file.agents();
     writer.finish()?;
     Ok(())
 }

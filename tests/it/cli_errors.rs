@@ -391,7 +391,7 @@ fn a_budget_bounds_the_iterations_refine_reports() {
     );
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert!(
-        r.stdout.contains("(budget 1.5: 12 of 12 scene-iterations)"),
+        r.stdout.contains("(budget 1.5: 12 of 12 agent-iterations)"),
         "{}",
         r.stdout
     );
