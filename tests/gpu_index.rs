@@ -34,7 +34,7 @@ fn with_far_points(batch: &SceneBatch, before: usize, after: usize) -> SceneBatc
     let mut offsets = vec![0];
     for s in 0..batch.scenes() {
         let own = batch.lane_range(s);
-        let mut far = |count: usize, lanes: &mut LanePoints, side: f32| {
+        let far = |count: usize, lanes: &mut LanePoints, side: f32| {
             for i in 0..count {
                 let j = own.start + i % own.len();
                 let at = lanes.len();
