@@ -391,6 +391,9 @@ fn run_agents_demo(args: &DemoArgs, agents: AgentCount) -> Result<()> {
         provenance(&weights)?,
         "This demo's scenes come from another seed.",
     )?;
+    if let Some(joint) = &options.joint_weights {
+        println!("joint rows: weights {} (docs/joint.md)", joint.display());
+    }
     let report = run_agents(&options)?;
     print_agents_report(&report, args.table_style());
     Ok(())
@@ -432,11 +435,15 @@ fn run_av2_agents_demo(args: &DemoArgs, input: PathBuf) -> Result<()> {
         provenance(&weights)?,
         "The scenes below are real Argoverse 2 scenes.",
     )?;
+    let joint = joint_weights(args, config);
+    if let Some(joint) = &joint {
+        println!("joint rows: weights {} (docs/joint.md)", joint.display());
+    }
     let run = run_av2_agents(&Av2AgentsOptions {
         input,
         backbone: args.backbone,
         weights: weights.clone(),
-        joint_weights: joint_weights(args, config),
+        joint_weights: joint,
         device: args.device,
         out_dir: args.out.clone(),
     })?;
