@@ -124,7 +124,7 @@ pub fn batch_to_py(py: Python<'_>, batch: SceneBatch) -> PyResult<Bound<'_, PyDi
 /// names, dtypes and shapes of an output file.
 pub fn output_to_py(py: Python<'_>, out: RefineOutput) -> PyResult<Bound<'_, PyDict>> {
     let (s, k, t, n, i) = (
-        out.scenes(),
+        out.agents(),
         out.modes,
         out.steps,
         out.segments,

@@ -5,13 +5,10 @@
 //! `AgentReduce`). A budget counts agent-iterations: a round refines the lowest-scored running
 //! scenes whose agents fit its quota, so a batch never spends more than floor(B x A).
 
-use std::fmt;
-use std::str::FromStr;
-
 use super::backend::Backend;
 use super::driver::keep_proposals_where_not_run;
 use super::policy::Policy;
-use crate::error::{Error, ParseError, Result};
+use crate::error::{Error, Result};
 use crate::metrics::{probabilities, softmax};
 use crate::model::{MAX_JOINT_AGENTS, ModelConfig};
 use crate::scene::{RefineOutput, SceneBatch, schema};
@@ -62,25 +59,7 @@ impl AgentReduce {
     }
 }
 
-impl FromStr for AgentReduce {
-    type Err = ParseError;
-    fn from_str(s: &str) -> Result<Self, ParseError> {
-        Self::ALL
-            .into_iter()
-            .find(|r| r.name() == s)
-            .ok_or_else(|| ParseError {
-                what: "agent reduction",
-                got: s.to_string(),
-                expected: "mean, min or max",
-            })
-    }
-}
-
-impl fmt::Display for AgentReduce {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+named_choice!(AgentReduce, "agent reduction", "mean, min or max");
 
 /// Refuses a scene of more than `MAX_JOINT_AGENTS` agents, naming it.
 pub fn check_joint_scenes(batch: &SceneBatch) -> Result<()> {

@@ -6,7 +6,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use super::joint::AgentReduce;
-use crate::error::{Error, ParseError, Result};
+use crate::error::{Error, Result};
 
 /// How a scene's K per-mode quality scores are reduced to one decision score.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -86,25 +86,11 @@ impl ScoreReduce {
     }
 }
 
-impl FromStr for ScoreReduce {
-    type Err = ParseError;
-    fn from_str(s: &str) -> Result<Self, ParseError> {
-        Self::ALL
-            .into_iter()
-            .find(|r| r.name() == s)
-            .ok_or_else(|| ParseError {
-                what: "score reduction",
-                got: s.to_string(),
-                expected: "mean, max, min, top or weighted",
-            })
-    }
-}
-
-impl fmt::Display for ScoreReduce {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+named_choice!(
+    ScoreReduce,
+    "score reduction",
+    "mean, max, min, top or weighted"
+);
 
 /// How a round of a budgeted run sizes its share of the remaining budget: it refines at most
 /// `floor(R / divisor)` scenes (at least one while R >= 1), R the remaining scene-iterations.
@@ -157,25 +143,7 @@ impl BudgetSplit {
     }
 }
 
-impl FromStr for BudgetSplit {
-    type Err = ParseError;
-    fn from_str(s: &str) -> Result<Self, ParseError> {
-        Self::ALL
-            .into_iter()
-            .find(|r| r.name() == s)
-            .ok_or_else(|| ParseError {
-                what: "budget split",
-                got: s.to_string(),
-                expected: "paced, even or greedy",
-            })
-    }
-}
-
-impl fmt::Display for BudgetSplit {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+named_choice!(BudgetSplit, "budget split", "paced, even or greedy");
 
 /// When a running scene stops after an iteration, from its reduced score before (`previous`)
 /// and after (`current`) that iteration.
