@@ -97,7 +97,7 @@ class TrainAndExport(unittest.TestCase):
 
 class ConvertCheckpoint(unittest.TestCase):
     def test_lightning_layout(self):
-        model, scenes, expected = fixture("argo1")
+        model, scenes, _ = fixture("argo1")
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
             trap_dir = tmp / "trap"
@@ -113,6 +113,8 @@ class ConvertCheckpoint(unittest.TestCase):
                 "callbacks": {"trap": Trap(str(trap_dir))},
             }
             torch.save(ckpt, tmp / "official.ckpt")
+            with torch.no_grad():
+                original = outputs(model(scenes))
             for keep in (False, True):
                 out = tmp / f"w{int(keep)}.safetensors"
                 info = convert(tmp / "official.ckpt", out, keep_prefix=keep)
@@ -123,8 +125,10 @@ class ConvertCheckpoint(unittest.TestCase):
                 converted = load_model(out).eval()
                 with torch.no_grad():
                     got = outputs(converted(scenes))
+                # Lossless: the converted model computes what the model it came from computes, to the
+                # bit (the fixture's own values depend on the CPU's summation order; test_parity).
                 for name, value in got.items():
-                    self.assertTrue(torch.equal(value, expected[name]), name)
+                    self.assertTrue(torch.equal(value, original[name]), name)
             self.assertFalse(trap_dir.exists(), "the converter ran code from the checkpoint")
 
     def test_bad_checkpoints(self):

@@ -1,5 +1,7 @@
-"""The model reproduces the official fixtures: f32 within 1e-5 absolute on every output tensor
-(bit-identical on the machine the fixtures were made on), f64 within 1e-4 + 1e-4 |ref|
+"""The model reproduces the official fixtures: f32 within 1e-5 + 1e-6 |ref| on every output tensor
+(bit-identical on the machine the fixtures were made on; on other CPUs PyTorch's kernels sum in
+another order: 1.05e-5 seen on an argo1 trajectory point at -5.9 m, 1.14e-5 on bench32 at 33.7 m,
+after five iterations of cumulative offsets), f64 within 1e-4 + 1e-4 |ref|
 (the official outputs carry f32 rounding that f64 does not repeat), neighbour counts exact."""
 
 import unittest
@@ -8,7 +10,7 @@ import torch
 
 from common import fixture, outputs
 
-F32_ATOL = 1e-5
+F32_ATOL, F32_RTOL = 1e-5, 1e-6
 F64_ATOL, F64_RTOL = 1e-4, 1e-4
 
 
@@ -23,7 +25,7 @@ class OfficialParity(unittest.TestCase):
             ref = expected[name].double()
             err = (value.double() - ref).abs()
             if dtype == torch.float32:
-                limit = torch.full_like(ref, F32_ATOL)
+                limit = F32_ATOL + F32_RTOL * ref.abs()
             else:
                 limit = F64_ATOL + F64_RTOL * ref.abs()
             worst = int(torch.argmax(err - limit))
@@ -94,8 +96,8 @@ class OfficialParity(unittest.TestCase):
         with torch.no_grad():
             out = model(scenes, iterations=2)
         self.assertEqual(len(out.trajs), 3)
-        torch.testing.assert_close(out.trajs[-1], expected["traj_iter"][:, 2], atol=F32_ATOL, rtol=0)
-        torch.testing.assert_close(out.logits[-1], expected["pi_iter"][:, 1], atol=F32_ATOL, rtol=0)
+        torch.testing.assert_close(out.trajs[-1], expected["traj_iter"][:, 2], atol=F32_ATOL, rtol=F32_RTOL)
+        torch.testing.assert_close(out.logits[-1], expected["pi_iter"][:, 1], atol=F32_ATOL, rtol=F32_RTOL)
         self.assertTrue(torch.equal(out.edges.int(), expected["edges"][:, :2]))
         with self.assertRaises(ValueError):
             model(scenes, iterations=6)
