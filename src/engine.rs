@@ -15,8 +15,8 @@ use crate::scene::{RefineOutput, SceneBatch};
 use crate::schedule::{Backend, Policy, refine};
 
 /// Which compute path refines. Every path computes the official model; they differ in speed
-/// and in where they run. The joint model (docs/joint.md) runs on `Cpu` and `Reference` (and
-/// `Auto` takes `Cpu` for it); `Gpu` refuses it for now. Parse one from its name (`"cpu"`, `"reference"`, `"gpu"`, `"auto"`).
+/// and in where they run; the joint model (docs/joint.md) runs on every one of them. Parse one
+/// from its name (`"cpu"`, `"reference"`, `"gpu"`, `"auto"`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[non_exhaustive]
 pub enum Device {
@@ -142,9 +142,7 @@ impl EngineBuilder {
         let backend: Box<dyn Backend> = match self.device {
             Device::Cpu => Box::new(FusedCpuBackend::new(weights.clone())),
             Device::Reference => Box::new(CpuBackend::new(weights.clone())),
-            Device::Gpu if weights.is_joint() => return Err(joint_on_gpu()),
             Device::Gpu => self.gpu_backend(&weights)?,
-            Device::Auto if weights.is_joint() => Box::new(FusedCpuBackend::new(weights.clone())),
             Device::Auto => {
                 let (backend, why) = auto_backend(&weights);
                 fallback = why;
@@ -245,15 +243,6 @@ impl Engine {
             Some(pool) => pool.install(|| refine(backend, config, batch, policy)),
         }
     }
-}
-
-/// Why joint weights cannot run on the GPU (yet).
-fn joint_on_gpu() -> Error {
-    Error::Device(
-        "the joint model (weights with `model = joint`) runs on the cpu and reference devices \
-         for now: the GPU path has no interaction kernels yet"
-            .into(),
-    )
 }
 
 /// Whether `--device auto` takes a GPU on this machine: the hardware adapter it would open.

@@ -14,6 +14,7 @@ use super::bindings::{BatchShape, PARAMS_RECORD, Resource};
 use super::buffers::{BatchBuffers, FINISH_READS, readback_bytes};
 use super::context::{GpuContext, Requirements};
 use super::groups::BindGroups;
+use super::interact;
 use super::ops::{self, Kernels, Op, Step};
 use super::pipelines::{CHANNELS, ELEMENTS};
 use super::upload::{LaneRecord, box_records, lane_records, scene_records};
@@ -22,7 +23,7 @@ use crate::error::{Error, Result};
 use crate::geometry::LaneBoxes;
 use crate::model::{HIDDEN, ModelConfig, Weights};
 use crate::scene::{RefineOutput, SceneBatch};
-use crate::schedule::{Backend, Iterated};
+use crate::schedule::{Backend, Iterated, check_joint_scenes};
 
 /// What the backend has dispatched since it was built.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -45,6 +46,8 @@ pub struct GpuBackend {
     shape: Option<BatchShape>,
     stats: DispatchStats,
     scene_cap: Option<usize>,
+    /// Per row of the started batch, its scene's first row and agent count (joint weights).
+    joint_scenes: Vec<(u32, u32)>,
 }
 
 /// What the kernels need of an adapter (`subgroups`: use subgroup operations where offered):
@@ -145,6 +148,7 @@ impl GpuBackend {
             shape: None,
             stats: DispatchStats::default(),
             scene_cap: None,
+            joint_scenes: Vec::new(),
         })
     }
 
@@ -184,7 +188,15 @@ impl GpuBackend {
             max_iterations,
             lane_points: batch.lanes.len(),
             lane_boxes: box_records(batch),
-            records: Op::iteration(self.config.segments).len(),
+            records: self.iteration_ops().len(),
+        }
+    }
+
+    /// An iteration's ops: with the interaction steps where the weights are joint.
+    fn iteration_ops(&self) -> Vec<Op> {
+        match self.kernels.joint() {
+            true => Op::joint_iteration(self.config.segments),
+            false => Op::iteration(self.config.segments),
         }
     }
 
@@ -304,7 +316,15 @@ impl GpuBackend {
             iteration,
             rows: active.len(),
         };
-        let ops = Op::iteration(self.config.segments);
+        if self.kernels.joint() {
+            let slots = interact::joint_slots(active, &self.joint_scenes)?;
+            self.ctx.queue.write_buffer(
+                self.buffers.buffer(Resource::JointSlots),
+                0,
+                bytemuck::cast_slice(&slots),
+            );
+        }
+        let ops = self.iteration_ops();
         let records: Vec<Vec<u8>> = ops.iter().map(|op| op.params(&step)).collect();
         let offsets = self.write_params(&records)?;
         Ok(Some(
@@ -378,6 +398,10 @@ impl Backend for GpuBackend {
         format!("gpu: {}", self.ctx.adapter)
     }
 
+    fn joint(&self) -> bool {
+        self.kernels.joint()
+    }
+
     fn max_batch_scenes(&self, batch: &SceneBatch) -> usize {
         // The limits count agents (rows); a chunk holds whole scenes.
         let most_agents = (0..batch.scenes())
@@ -422,6 +446,15 @@ impl Backend for GpuBackend {
                  max_compute_workgroups_per_dimension) allow {limit} on {}",
                 self.ctx.adapter
             )));
+        }
+        if self.kernels.joint() {
+            check_joint_scenes(batch)?;
+            self.joint_scenes = (0..s)
+                .map(|a| {
+                    let range = batch.agent_range(batch.scene_of(a));
+                    (range.start as u32, range.len() as u32)
+                })
+                .collect();
         }
         let shape = self.shape_of(batch, s, max_iterations);
         self.shape = Some(shape);

@@ -6,6 +6,7 @@
 //! `workgroup_bytes` derives a kernel's workgroup memory from its source. Each per-batch
 //! resource knows its size from the batch's shape (`Resource::bytes`).
 
+use super::interact::JointSlot;
 use super::upload::{AnchorRecord, LaneRecord, SceneRecord};
 use crate::error::{Error, Result};
 use crate::model::HIDDEN;
@@ -70,11 +71,13 @@ pub enum Resource {
     Attended,
     /// `[S, I', N, K]` neighbours retrieved per anchor.
     Edges,
+    /// `[A]` joint slot records (the joint model: which active slots share a scene).
+    JointSlots,
 }
 
 impl Resource {
     /// The resources that live per batch (grow buffers); the weights are uploaded once.
-    pub const BATCH: [Resource; 14] = [
+    pub const BATCH: [Resource; 15] = [
         Resource::Params,
         Resource::Lanes,
         Resource::Scenes,
@@ -89,12 +92,16 @@ impl Resource {
         Resource::Scores,
         Resource::Attended,
         Resource::Edges,
+        Resource::JointSlots,
     ];
 
     /// Whether its rows are an iteration's active scenes, in active-list order (else the
     /// batch's scenes).
     pub fn per_active(self) -> bool {
-        matches!(self, Self::Anchors | Self::Attended | Self::Scores)
+        matches!(
+            self,
+            Self::Anchors | Self::Attended | Self::Scores | Self::JointSlots
+        )
     }
 
     /// Its bytes over `rows` rows of a batch shaped `shape` (the batch's scenes for a buffer's
@@ -129,6 +136,7 @@ impl Resource {
             // Scores then logits (start: the scores only).
             Self::Scores => 2 * r * k * f32,
             Self::Edges => r * i * n * k * f32,
+            Self::JointSlots => r * size_of::<JointSlot>() as u64,
         })
     }
 
@@ -152,6 +160,7 @@ impl Resource {
             Self::Scores => "scores",
             Self::Attended => "attended",
             Self::Edges => "edges",
+            Self::JointSlots => "joint_slots",
         }
     }
 }
@@ -400,7 +409,7 @@ pub fn struct_bytes(label: &str, source: &str, name: &str) -> Result<u32> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{anchors, attend, head, start, update};
+    use super::super::{anchors, attend, head, interact, start, update};
     use super::*;
     use crate::model::{ModelConfig, Weights};
 
@@ -414,6 +423,8 @@ mod tests {
             attend::tiled_spec(true),
             update::spec(),
             head::spec(),
+            interact::spec(),
+            interact::apply_spec(),
         ];
         specs.push(
             attend::per_neighbour_spec(&weights.blocks[0], weights.config.num_heads).unwrap(),
@@ -508,6 +519,21 @@ mod tests {
                 size_of::<update::UpdateParams>(),
             ),
             ("HeadParams", head::spec(), size_of::<head::HeadParams>()),
+            (
+                "InteractParams",
+                interact::spec(),
+                size_of::<interact::InteractParams>(),
+            ),
+            (
+                "JointSlot",
+                interact::spec(),
+                size_of::<interact::JointSlot>(),
+            ),
+            (
+                "ApplyParams",
+                interact::apply_spec(),
+                size_of::<interact::ApplyParams>(),
+            ),
         ];
         for (name, spec, rust) in sizes {
             let wgsl = struct_bytes(spec.label, &spec.source, name).unwrap();

@@ -5,7 +5,7 @@
 //! binds, checked against its WGSL), `buffers` (grow-only device buffers by resource), `weights`
 //! (parameter layout), `prelude` (the constants Rust and WGSL share, generated into every
 //! kernel), `pipelines` (sources, workgroup sizes, layouts), one dispatcher per kernel (each with
-//! its `OP`), `neighbour_code` (the per-neighbour code specialised to a segment block's weights,
+//! its `OP`), `interact` (the joint model's interaction step), `neighbour_code` (the per-neighbour code specialised to a segment block's weights,
 //! for software adapters), `ops` (the op list: an iteration's dispatches, the built kernels),
 //! `groups` (bind groups), `backend` (the scheduler's side), `trace` (an iteration kernel by
 //! kernel, for parity tests), `mirror` (tests: every Rust mirror against its WGSL struct).
@@ -19,6 +19,7 @@ mod buffers;
 mod context;
 mod groups;
 mod head;
+mod interact;
 #[cfg(test)]
 mod mirror;
 mod neighbour_code;

@@ -13,7 +13,7 @@ use super::bindings::{Access, BatchShape, Binding};
 use super::context::GpuContext;
 use super::pipelines::{Kernel, KernelOp};
 use super::weights::PackedWeights;
-use super::{anchors, head, start, update};
+use super::{anchors, head, interact, start, update};
 use crate::cpu::stages::Stage;
 use crate::error::Result;
 use crate::model::{ModelConfig, Weights};
@@ -26,6 +26,10 @@ pub enum Op {
     Attend(usize),
     Update(usize),
     Head,
+    /// The joint model's interaction step of a block (before its `Attend`), and the copy of
+    /// its new states into the state buffer.
+    Interact(usize),
+    InteractApply(usize),
 }
 
 /// What an op's params record is made from.
@@ -51,6 +55,18 @@ impl Op {
             .collect()
     }
 
+    /// An iteration's dispatches with the joint model's interaction step (and its copy) before
+    /// each block's attention.
+    pub fn joint_iteration(segments: usize) -> Vec<Op> {
+        Op::iteration(segments)
+            .into_iter()
+            .flat_map(|op| match op {
+                Op::Attend(s) => vec![Op::Interact(s), Op::InteractApply(s), op],
+                _ => vec![op],
+            })
+            .collect()
+    }
+
     /// The op that computes `stage` (none for the trajectories, which the updates leave in
     /// place).
     pub fn of_stage(stage: Stage) -> Option<Op> {
@@ -70,6 +86,8 @@ impl Op {
             Op::Attend(_) => &attend::OP,
             Op::Update(_) => &update::OP,
             Op::Head => &head::OP,
+            Op::Interact(_) => &interact::OP,
+            Op::InteractApply(_) => &interact::APPLY_OP,
         }
     }
 
@@ -107,18 +125,25 @@ impl Op {
                 k,
             )),
             Op::Head => record(&head::params(&packed.shared, i, step.rows, k)),
+            Op::Interact(s) => match packed.interaction.get(s) {
+                Some(block) => record(&interact::params(config, block, s, k)),
+                None => Vec::new(),
+            },
+            Op::InteractApply(_) => record(&interact::apply_params(k)),
         }
     }
 }
 
 /// Every binding table a backend can build its kernels from.
-pub const TABLES: [&[Binding]; 6] = [
+pub const TABLES: [&[Binding]; 8] = [
     start::OP.bindings,
     anchors::OP.bindings,
     attend::OP.bindings,
     attend::PER_NEIGHBOUR_BINDINGS,
     update::OP.bindings,
     head::OP.bindings,
+    interact::OP.bindings,
+    interact::APPLY_OP.bindings,
 ];
 
 /// The most bindings of one kind (`storage`: read or written storage buffers; else uniform
@@ -145,6 +170,8 @@ pub struct Kernels {
     attend: AttendKernels,
     update: Kernel,
     head: Kernel,
+    /// The interaction kernel and its copy, built for joint weights only.
+    interact: Option<[Kernel; 2]>,
 }
 
 impl Kernels {
@@ -155,6 +182,13 @@ impl Kernels {
             attend: AttendKernels::build(ctx, weights, kind)?,
             update: Kernel::new(ctx, update::spec())?,
             head: Kernel::new(ctx, head::spec())?,
+            interact: match weights.is_joint() {
+                true => Some([
+                    Kernel::new(ctx, interact::spec())?,
+                    Kernel::new(ctx, interact::apply_spec())?,
+                ]),
+                false => None,
+            },
         })
     }
 
@@ -163,6 +197,7 @@ impl Kernels {
         let mut all = vec![&self.start, &self.anchors];
         all.extend(self.attend.all());
         all.extend([&self.update, &self.head]);
+        all.extend(self.interact.iter().flatten());
         all
     }
 
@@ -179,12 +214,19 @@ impl Kernels {
             }
             Op::Update(_) => (2 + attend, None),
             Op::Head => (3 + attend, None),
+            Op::Interact(_) => (4 + attend, None),
+            Op::InteractApply(_) => (5 + attend, None),
         }
     }
 
     /// The pipeline of `op`.
     pub fn of(&self, op: Op) -> Option<&Kernel> {
         self.all().get(self.index(op).0).copied()
+    }
+
+    /// Whether the interaction kernels were built (joint weights).
+    pub fn joint(&self) -> bool {
+        self.interact.is_some()
     }
 
     pub fn attend_kind(&self) -> AttendKind {
@@ -208,6 +250,26 @@ mod tests {
             let label = Op::of_stage(stage).map(|op| op.kernel().label);
             assert_eq!(label, stage.kernel(), "{stage}");
         }
+    }
+
+    #[test]
+    fn a_joint_iteration_interacts_before_each_attention() {
+        let ops = Op::joint_iteration(2);
+        assert_eq!(
+            ops,
+            [
+                Op::Anchors,
+                Op::Interact(0),
+                Op::InteractApply(0),
+                Op::Attend(0),
+                Op::Update(0),
+                Op::Interact(1),
+                Op::InteractApply(1),
+                Op::Attend(1),
+                Op::Update(1),
+                Op::Head
+            ]
+        );
     }
 
     #[test]

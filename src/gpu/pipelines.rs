@@ -39,6 +39,8 @@ pub const TILE_ROWS: &str = include_str!("../../shaders/tile_rows.wgsl");
 pub const TILE_ROWS_SUBGROUP: &str = include_str!("../../shaders/tile_rows_subgroup.wgsl");
 pub const UPDATE: &str = include_str!("../../shaders/update.wgsl");
 pub const HEAD: &str = include_str!("../../shaders/head.wgsl");
+pub const INTERACT: &str = include_str!("../../shaders/interact.wgsl");
+pub const INTERACT_APPLY: &str = include_str!("../../shaders/interact_apply.wgsl");
 
 /// A kernel's entry in the op table.
 #[derive(Debug, Clone, Copy)]

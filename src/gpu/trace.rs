@@ -27,14 +27,18 @@ impl GpuBackend {
         let a = active.len();
         let mut stages = Vec::new();
         let mut submissions = 0;
+        // Dispatches no stage reads (the joint model's interaction steps) run with the stage
+        // after them.
+        let mut next = 0;
         for stage in Stage::iteration(self.config.segments) {
             let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
             let read = match Op::of_stage(stage) {
                 Some(op) => {
-                    let d = dispatches.iter().find(|d| d.op == op).ok_or_else(|| {
+                    let at = dispatches.iter().position(|d| d.op == op).ok_or_else(|| {
                         Error::Device(format!("the iteration has no {op:?} dispatch"))
                     })?;
-                    self.record(&mut encoder, std::slice::from_ref(d))?;
+                    self.record(&mut encoder, &dispatches[next.min(at)..=at])?;
+                    next = at + 1;
                     op.kernel().output
                 }
                 None => Resource::Traj,

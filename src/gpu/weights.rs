@@ -91,6 +91,26 @@ pub struct BlockAt {
     pub update: UpdateAt,
 }
 
+/// One interaction block of the joint model in `main` (docs/joint.md), as interact.wgsl's
+/// params carry it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, Pod, Zeroable)]
+pub struct InteractionAt {
+    pub norm: NormAt,
+    pub lin_src: LinearAt,
+    /// `edge_embed.{0,1,3}`.
+    pub edge: MlpAt,
+    pub edge_norm: NormAt,
+    pub lin_q: LinearAt,
+    /// `lin_k` row-major (`[out][in]`) at `.w`: the kernel folds the query into it.
+    pub lin_k: LinearAt,
+    pub lin_v: LinearAt,
+    pub lin_ih: LinearAt,
+    pub lin_hh: LinearAt,
+    /// `out_proj` (its bias zero).
+    pub out_proj: LinearAt,
+}
+
 /// The quality-score GRU step and head in `main` (initial score and every iteration's).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, Pod, Zeroable)]
@@ -156,6 +176,9 @@ pub struct PackedWeights {
     pub neighbour: Vec<f32>,
     pub shared: SharedAt,
     pub blocks: Vec<BlockAt>,
+    /// The joint model's interaction blocks (none for official weights), packed after every
+    /// official parameter.
+    pub interaction: Vec<InteractionAt>,
 }
 
 struct Packer {
@@ -323,6 +346,22 @@ impl PackedWeights {
                 score: p.mlp(&weights.score_head),
             },
         };
+        let interaction = weights
+            .interaction
+            .iter()
+            .map(|b| InteractionAt {
+                norm: p.norm(&b.norm),
+                lin_src: p.input_quads(&b.lin_src),
+                edge: p.mlp(&b.edge_embed),
+                edge_norm: p.norm(&b.edge_norm),
+                lin_q: p.input_quads(&b.lin_q),
+                lin_k: p.row_major(&b.lin_k),
+                lin_v: p.input_quads(&b.lin_v),
+                lin_ih: p.input_quads(&b.lin_ih),
+                lin_hh: p.input_quads(&b.lin_hh),
+                out_proj: p.input_quads(&b.out_proj),
+            })
+            .collect();
         let neighbour = weights.blocks.iter().flat_map(neighbour_region).collect();
         debug_assert_eq!(HIDDEN, 64);
         Self {
@@ -330,6 +369,7 @@ impl PackedWeights {
             neighbour,
             shared,
             blocks,
+            interaction,
         }
     }
 }

@@ -440,7 +440,7 @@ fn a_scenes_agents_are_scheduled_together_and_a_budget_counts_agent_iterations()
 }
 
 #[test]
-fn a_scene_over_the_limit_and_the_gpu_are_refused_and_nothing_is_written() {
+fn a_scene_over_the_limit_is_refused_and_nothing_is_written() {
     let joint = joint_weights(SynthConfig::ARGO1, 9);
     // 66 agents as one scene of 65 and one of 1.
     let big = grouped(&traffic(66, agents(1, 1), 13), &[MAX_JOINT_AGENTS + 1, 1]);
@@ -472,15 +472,7 @@ fn a_scene_over_the_limit_and_the_gpu_are_refused_and_nothing_is_written() {
         &Policy::fixed(1),
     );
 
-    for device in [Device::Gpu] {
-        let e = Engine::new(joint.clone(), device).expect_err("the GPU refuses joint weights");
-        let said = e.to_string();
-        assert!(
-            said.contains("joint") && said.contains("cpu and reference"),
-            "{said}"
-        );
-    }
-
+    // (The GPU refuses it too: tests/gpu_joint.rs.)
     let dir = scratch("joint_refused_writes_nothing");
     let (weights, scenes, out) = (
         dir.join("joint.safetensors"),
@@ -504,17 +496,4 @@ fn a_scene_over_the_limit_and_the_gpu_are_refused_and_nothing_is_written() {
         !out.exists() && left.len() == 2,
         "nothing written: {left:?}"
     );
-    let (ok, _, stderr) = smartrefine(&[
-        "refine",
-        "--weights",
-        weights.to_str().unwrap(),
-        "--device",
-        "gpu",
-        "--scenes",
-        scenes.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(!ok && stderr.contains("cpu and reference"), "{stderr}");
-    assert!(!out.exists());
 }
