@@ -1,6 +1,6 @@
-//! What the joint model's interaction costs on the fused CPU path (docs/joint.md, "Cost"):
-//! `cargo run --release --example joint_cost -- [--config av2|argo1] [--scenes 16] [--agents 8]
-//! [--repeat 5] [--threads N]`. Interacting synthetic scenes (`traffic_set`, kinematic
+//! What the joint model's interaction costs (docs/joint.md, "Cost"), on the fused CPU path or
+//! another device: `cargo run --release --example joint_cost -- [--config av2|argo1]
+//! [--scenes 16] [--agents 8] [--repeat 5] [--threads N] [--device cpu|gpu|reference]`. Interacting synthetic scenes (`traffic_set`, kinematic
 //! proposals) of `--agents` agents each, refined with untrained joint weights and with the
 //! official weights inside them (`Weights::official`), five fixed iterations, one engine each,
 //! the two runs alternating in one process after a warm-up of each. Prints the median time per
@@ -38,6 +38,7 @@ fn main() -> smartrefine::Result<()> {
     let agents: usize = arg(&args, "--agents", 8);
     let repeat: usize = arg(&args, "--repeat", 5);
     let threads: usize = arg(&args, "--threads", 0);
+    let device: Device = arg(&args, "--device", Device::Cpu);
     let count = AgentCount {
         min: agents,
         max: agents,
@@ -46,7 +47,7 @@ fn main() -> smartrefine::Result<()> {
     let joint = Weights::initialised_of(config.model_config(), ModelFamily::Joint, 1);
     let official = joint.official();
     let engine = |w: &Weights| {
-        let builder = Engine::builder().device(Device::Cpu);
+        let builder = Engine::builder().device(device);
         let builder = if threads > 0 {
             builder.threads(threads)
         } else {

@@ -1,17 +1,19 @@
-//! The joint model (docs/joint.md) on the GPU: the interaction kernel and the per-scene
+//! The joint model (docs/joint.md) on the GPU: the interaction kernels and the per-scene
 //! scheduling reproduce the PyTorch twin on the joint fixture (scenes of 1, 2, 8 and 30
 //! agents, av2 sizes, five fixed iterations: within 5e-4 + 1e-4 |ref| per element, neighbour
-//! counts exact) and the fused CPU path (fixed, adaptive, under a budget, in chunks of whole
-//! scenes); a scene of one agent is the official model bit for bit; a scene over
-//! `MAX_JOINT_AGENTS` is refused naming it. One GPU backend (the tiled attention kernel,
-//! quick to compile on software adapters) serves every test of this binary.
+//! counts exact), the f64 reference on it, and the fused CPU path (fixed, adaptive, under a
+//! budget, in chunks of whole scenes); permuting a scene's agents permutes the outputs; a scene
+//! of one agent is the official model bit for bit; a scene over `MAX_JOINT_AGENTS` is refused
+//! naming it. One GPU backend (the tiled attention kernel, quick to compile on software
+//! adapters) serves every test of this binary, and the fixed run of the whole fixture is made
+//! once.
 
 mod common;
 mod gpu_common;
 
 use std::sync::{Arc, Mutex, OnceLock};
 
-use common::{Expected, assert_official, assert_same, grouped, scenes, weights};
+use common::{Expected, assert_official, assert_same, grouped, permuted, rows, scenes, weights};
 use gpu_common::assert_outputs_match;
 use smartrefine::Error;
 use smartrefine::data::backbone::Backbone;
@@ -21,7 +23,7 @@ use smartrefine::engine::{Device, Engine};
 use smartrefine::gpu::{AttendKind, GpuBackend};
 use smartrefine::model::{MAX_JOINT_AGENTS, Weights};
 use smartrefine::scene::{RefineOutput, SceneBatch};
-use smartrefine::schedule::{Policy, refine};
+use smartrefine::schedule::{Backend, Policy, refine};
 
 /// The joint fixture's weights and the one GPU backend built for them (`None`: no adapter).
 fn backend() -> &'static (Arc<Weights>, Mutex<Option<GpuBackend>>) {
@@ -46,31 +48,63 @@ fn on_gpu(batch: &SceneBatch, policy: &Policy, cap: Option<usize>) -> Option<Ref
     Some(out.expect("gpu joint refine"))
 }
 
-fn on_cpu(weights: &Weights, batch: &SceneBatch, policy: &Policy) -> RefineOutput {
-    let mut engine = Engine::new(weights.clone(), Device::Cpu).expect("engine");
-    engine.refine(batch, policy).expect("fused refine")
+/// The whole fixture, its five fixed iterations on the GPU (made once; `None`: no adapter).
+fn fixture_on_gpu() -> Option<&'static RefineOutput> {
+    static OUT: OnceLock<Option<RefineOutput>> = OnceLock::new();
+    OUT.get_or_init(|| {
+        let iterations = backend().0.config.iterations;
+        on_gpu(&scenes("joint"), &Policy::fixed(iterations), None)
+    })
+    .as_ref()
+}
+
+fn on_device(
+    weights: &Weights,
+    device: Device,
+    batch: &SceneBatch,
+    policy: &Policy,
+) -> RefineOutput {
+    let mut engine = Engine::new(weights.clone(), device).expect("engine");
+    engine.refine(batch, policy).expect("cpu refine")
+}
+
+/// The fixture's scenes of 1, 2 and 8 agents (the 30-agent scene runs in the fixed tests).
+fn small_scenes() -> SceneBatch {
+    let batch = scenes("joint").select(&[0, 1, 2]);
+    assert_eq!(batch.agents(), 11);
+    batch
 }
 
 #[test]
 fn the_gpu_equals_the_pytorch_twin() {
-    let batch = scenes("joint");
-    let iterations = backend().0.config.iterations;
-    let Some(out) = on_gpu(&batch, &Policy::fixed(iterations), None) else {
+    let Some(out) = fixture_on_gpu() else {
         return;
     };
     // A t* flipped at one of the 30-agent scene's near-ties (the fixture's `closest_gap`)
-    // would move the outputs past the tolerance; the fused path shows none flips on CPU.
-    assert_official("gpu joint", &out, "joint");
+    // would move the outputs past the tolerance; the CPU paths show none flips there.
+    assert_official("gpu joint", out, "joint");
     assert!(Expected::load("joint").file.shape("closest").is_some());
 }
 
 #[test]
-fn the_gpu_equals_the_fused_path_fixed_adaptive_budget_and_in_chunks() {
-    let batch = scenes("joint");
+fn the_gpu_equals_the_reference_and_the_fused_path_on_the_fixture() {
+    let Some(gpu) = fixture_on_gpu() else {
+        return;
+    };
+    let (weights, batch) = (&backend().0, scenes("joint"));
+    let policy = Policy::fixed(weights.config.iterations);
+    for device in [Device::Reference, Device::Cpu] {
+        let cpu = on_device(weights, device, &batch, &policy);
+        assert_outputs_match(&format!("joint fixed, gpu vs {device}"), gpu, &cpu);
+    }
+}
+
+#[test]
+fn the_gpu_equals_the_fused_path_adaptive_under_a_budget_and_in_chunks() {
+    let batch = small_scenes();
     let weights = backend().0.clone();
     let n = weights.config.iterations;
     for (name, policy, cap) in [
-        ("fixed", Policy::fixed(n), None),
         ("adaptive", Policy::default_adaptive(n), None),
         ("budget 2", Policy::fixed(n).with_budget(2.0), None),
         (
@@ -82,8 +116,29 @@ fn the_gpu_equals_the_fused_path_fixed_adaptive_budget_and_in_chunks() {
         let Some(gpu) = on_gpu(&batch, &policy, cap) else {
             return;
         };
-        let cpu = on_cpu(&weights, &batch, &policy);
+        let cpu = on_device(&weights, Device::Cpu, &batch, &policy);
         assert_outputs_match(&format!("joint {name}"), &gpu, &cpu);
+    }
+}
+
+#[test]
+fn permuting_the_agents_of_a_scene_permutes_the_outputs() {
+    // The scenes of 2 and 8 agents, reversed and rotated.
+    let batch = scenes("joint").select(&[1, 2]);
+    let policy = Policy::fixed(2);
+    let Some(base) = on_gpu(&batch, &policy, None) else {
+        return;
+    };
+    let reverse = |n: usize| (0..n).rev().collect::<Vec<_>>();
+    let rotate = |n: usize| (0..n).map(|i| (i + 1) % n).collect::<Vec<_>>();
+    for (name, order) in [
+        ("reversed", &reverse as &dyn Fn(usize) -> Vec<usize>),
+        ("rotated", &rotate),
+    ] {
+        let (moved, agents) = permuted(&batch, order);
+        let out = on_gpu(&moved, &policy, None).expect("the adapter found before");
+        // The softmax sums run in agent order: the last bits may move, nothing else.
+        assert_outputs_match(&format!("gpu {name}"), &out, &rows(&base, &agents));
     }
 }
 
@@ -94,12 +149,11 @@ fn a_scene_of_one_agent_is_the_official_model_bit_for_bit() {
     let joint = scenes("joint");
     let alone = joint.select(&[0]);
     let eight = joint.select(&[2]).one_agent_scenes().select(&[3]);
-    let Some(official) =
+    let Some(mut official) =
         gpu_common::gpu_backend_with(&Arc::new(weights.official()), AttendKind::Tiled)
     else {
         return;
     };
-    let mut official = official;
     for (what, batch) in [("scene 0", &alone), ("an agent of scene 2", &eight)] {
         for policy in [Policy::fixed(3), Policy::default_adaptive(3)] {
             let Some(got) = on_gpu(batch, &policy, None) else {
@@ -127,20 +181,25 @@ fn a_scene_over_the_limit_is_refused_naming_it() {
     let Some(gpu) = guard.as_mut() else {
         return;
     };
-    match refine(gpu, &weights.config, &big, &Policy::fixed(1)) {
-        Err(Error::Tensor {
+    let is_the_size_error = |e: Error| match e {
+        Error::Tensor {
             tensor, problem, ..
-        }) => {
+        } => {
             assert_eq!(tensor, "agent_offsets");
             assert!(
                 problem.contains("scene 0 has 65 agents") && problem.contains("64"),
                 "{problem}"
             );
         }
-        Err(other) => panic!("expected the size error, got {other}"),
+        other => panic!("expected the size error, got {other}"),
+    };
+    match refine(gpu, &weights.config, &big, &Policy::fixed(1)) {
+        Err(e) => is_the_size_error(e),
         Ok(_) => panic!("a scene of 65 agents was refined"),
     }
     // Straight to the backend too (no driver in between).
-    use smartrefine::schedule::Backend;
-    assert!(gpu.start(&big, 1).is_err());
+    match gpu.start(&big, 1) {
+        Err(e) => is_the_size_error(e),
+        Ok(_) => panic!("the backend started a scene of 65 agents"),
+    }
 }

@@ -327,3 +327,62 @@ pub fn assert_official(what: &str, out: &RefineOutput, case: &str) {
         &shape,
     );
 }
+
+/// The batch with the agents of every scene in the order `order(n)` gives for a scene of n.
+pub fn permuted(
+    batch: &SceneBatch,
+    order: &dyn Fn(usize) -> Vec<usize>,
+) -> (SceneBatch, Vec<usize>) {
+    let mut agents = Vec::new();
+    for s in 0..batch.scenes() {
+        let range = batch.agent_range(s);
+        agents.extend(order(range.len()).into_iter().map(|i| range.start + i));
+    }
+    let mut out = batch.clone();
+    let (k, t, d) = (batch.modes, batch.steps, batch.embed_dim);
+    let pick = |data: &[f32], per: usize| -> Vec<f32> {
+        agents
+            .iter()
+            .flat_map(|&a| data[a * per..(a + 1) * per].to_vec())
+            .collect()
+    };
+    out.traj = pick(&batch.traj, k * t * 2);
+    out.embed = pick(&batch.embed, k * d);
+    out.agent_origin = agents.iter().map(|&a| batch.agent_origin[a]).collect();
+    out.agent_heading = agents.iter().map(|&a| batch.agent_heading[a]).collect();
+    out.prob = batch.prob.as_ref().map(|p| pick(p, k));
+    out.gt = batch.gt.as_ref().map(|g| pick(g, t * 2));
+    out.gt_valid = batch.gt_valid.as_ref().map(|v| {
+        agents
+            .iter()
+            .flat_map(|&a| v[a * t..(a + 1) * t].to_vec())
+            .collect()
+    });
+    out.history = None;
+    out.ids = None;
+    out.validate().expect("a permuted batch is valid");
+    (out, agents)
+}
+
+/// `out` with its agent rows in the order `agents` (row j = agent agents[j]).
+pub fn rows(out: &RefineOutput, agents: &[usize]) -> RefineOutput {
+    let mut r = out.clone();
+    let per = |v: &[f32], n: usize| -> Vec<f32> {
+        agents
+            .iter()
+            .flat_map(|&a| v[a * n..(a + 1) * n].to_vec())
+            .collect()
+    };
+    let (k, t, i, n) = (out.modes, out.steps, out.max_iterations, out.segments);
+    r.traj = per(&out.traj, k * t * 2);
+    r.scale = per(&out.scale, k * t * 2);
+    r.pi = per(&out.pi, k);
+    r.scores = per(&out.scores, (i + 1) * k);
+    r.iterations = agents.iter().map(|&a| out.iterations[a]).collect();
+    let e = i * n * k;
+    r.edges = agents
+        .iter()
+        .flat_map(|&a| out.edges[a * e..(a + 1) * e].to_vec())
+        .collect();
+    r
+}

@@ -1,13 +1,14 @@
 //! The joint model (docs/joint.md) on the CPU paths: its weights (family, parameters, bad
 //! files), scenes of one agent equal the official model bit for bit, the fused path equals the
 //! reference, permuting a scene's agents permutes the outputs, scene-level scheduling and its
-//! budget, and the errors (a scene over the size limit, the GPU, nothing written). Parity with
+//! budget, and the errors (a scene over the size limit, nothing written). Parity with
 //! the PyTorch twin is in `joint_parity`.
 
 use std::sync::{Arc, Mutex};
 
 use crate::common::{
-    ATOL, RTOL, assert_close, bits, grouped, max_abs_err, refine_on_cpu, scratch, smartrefine,
+    ATOL, RTOL, assert_close, bits, grouped, max_abs_err, permuted, refine_on_cpu, rows, scratch,
+    smartrefine,
 };
 use smartrefine::data::backbone::Backbone;
 use smartrefine::data::synth::set::traffic_set;
@@ -211,62 +212,6 @@ fn the_interaction_acts_and_the_fused_path_equals_the_reference() {
         moved > 1e-3,
         "the interaction changes the trajectories ({moved})"
     );
-}
-
-/// The batch with the agents of every scene in the order `order(n)` gives for a scene of n.
-fn permuted(batch: &SceneBatch, order: &dyn Fn(usize) -> Vec<usize>) -> (SceneBatch, Vec<usize>) {
-    let mut agents = Vec::new();
-    for s in 0..batch.scenes() {
-        let range = batch.agent_range(s);
-        agents.extend(order(range.len()).into_iter().map(|i| range.start + i));
-    }
-    let mut out = batch.clone();
-    let (k, t, d) = (batch.modes, batch.steps, batch.embed_dim);
-    let pick = |data: &[f32], per: usize| -> Vec<f32> {
-        agents
-            .iter()
-            .flat_map(|&a| data[a * per..(a + 1) * per].to_vec())
-            .collect()
-    };
-    out.traj = pick(&batch.traj, k * t * 2);
-    out.embed = pick(&batch.embed, k * d);
-    out.agent_origin = agents.iter().map(|&a| batch.agent_origin[a]).collect();
-    out.agent_heading = agents.iter().map(|&a| batch.agent_heading[a]).collect();
-    out.prob = batch.prob.as_ref().map(|p| pick(p, k));
-    out.gt = batch.gt.as_ref().map(|g| pick(g, t * 2));
-    out.gt_valid = batch.gt_valid.as_ref().map(|v| {
-        agents
-            .iter()
-            .flat_map(|&a| v[a * t..(a + 1) * t].to_vec())
-            .collect()
-    });
-    out.history = None;
-    out.ids = None;
-    out.validate().expect("a permuted batch is valid");
-    (out, agents)
-}
-
-/// `out` with its agent rows in the order `agents` (row j = agent agents[j]).
-fn rows(out: &RefineOutput, agents: &[usize]) -> RefineOutput {
-    let mut r = out.clone();
-    let per = |v: &[f32], n: usize| -> Vec<f32> {
-        agents
-            .iter()
-            .flat_map(|&a| v[a * n..(a + 1) * n].to_vec())
-            .collect()
-    };
-    let (k, t, i, n) = (out.modes, out.steps, out.max_iterations, out.segments);
-    r.traj = per(&out.traj, k * t * 2);
-    r.scale = per(&out.scale, k * t * 2);
-    r.pi = per(&out.pi, k);
-    r.scores = per(&out.scores, (i + 1) * k);
-    r.iterations = agents.iter().map(|&a| out.iterations[a]).collect();
-    let e = i * n * k;
-    r.edges = agents
-        .iter()
-        .flat_map(|&a| out.edges[a * e..(a + 1) * e].to_vec())
-        .collect();
-    r
 }
 
 #[test]
