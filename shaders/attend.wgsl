@@ -9,17 +9,17 @@
 //      at a time (f32, strict |p - a| < radius) and hits compacted in order into a queue
 //      (prefix sum in workgroup memory). Only boxes that hold no hit are skipped, nothing is
 //      capped: the count and the order are the linear scan's.
-//   3. Each tile of up to CHANNELS queued neighbours is encoded as a 64 x 64 activation tile:
-//      every invocation owns an 8 x 8 register block (tile.wgsl) of each layer's output, the
-//      products read the previous layer from workgroup memory and the weights from a uniform
-//      region; n_j never leaves workgroup memory. Per-head logits kq_h . n_j, then an online
-//      softmax per head folds the tile into running sums nbar_h = sum_j alpha_j n_j.
+//   3. Each tile of up to TILE_ROWS queued neighbours is encoded as a TILE_ROWS x 64 activation
+//      tile: every invocation owns a register block of each layer's output (tile.wgsl: 64 rows,
+//      8 x 8 blocks; tile_half.wgsl: 32 rows, 4 x 8 blocks, within WebGPU's default 16 KiB of
+//      workgroup memory), the products read the previous layer from workgroup memory and the
+//      weights from a uniform region; n_j never leaves workgroup memory. Per-head logits
+//      kq_h . n_j, then an online softmax per head folds the tile into running sums
+//      nbar_h = sum_j alpha_j n_j.
 //   4. Epilogue (lane = channel): m = W_v_h nbar_h + b_v_h per head (sum alpha = 1), or 0 when
 //      nothing was retrieved. Writes m and the neighbour count (the `edges` output).
 // Dispatcher: src/gpu/attend.rs. Per-neighbour weights come from a uniform region laid out by
 // src/gpu/weights.rs (`neighbour_region`). Params, records, bindings and geometry: attend_io.wgsl.
-
-const PAD_STRIDE: u32 = 65u;  // CHANNELS + 1: rows of the neighbour tile, padded
 
 // The vec4 offsets of the neighbour region's parts (IN0, IN1: the lane-point MLPs' first
 // layers; SECOND0, SECOND1: their second layers, W^T; E_INT, E_TURN, E_TC: the categorical
@@ -30,11 +30,12 @@ struct NeighbourWeights { v: array<vec4<f32>, NEIGHBOUR_VEC4> }
 
 @group(0) @binding(2) var<uniform> nw: NeighbourWeights;
 
-var<workgroup> act: array<vec4<f32>, 1024>;        // [H features][CHANNELS rows / 4] activation tile
-var<workgroup> combos: array<vec4<f32>, 192>;       // [12 flag combinations][H / 4]: base + tables
-var<workgroup> in_plane: array<vec4<f32>, 64>;      // [4 inputs: f0.x, f0.y, f1.x, f1.y][rows / 4]
-var<workgroup> in_combo: array<u32, 64>;            // flag combination of each row
-var<workgroup> queue: array<u32, 128>;              // 2 x CHANNELS lane-point indices
+// TILE_ROWS, TILE_QUADS and the flag combinations' storage: the tile file (tile.wgsl or
+// tile_half.wgsl).
+var<workgroup> act: array<vec4<f32>, 64u * TILE_QUADS>;  // [H features][TILE_ROWS / 4] activation tile
+var<workgroup> in_plane: array<vec4<f32>, TILE_ROWS>;    // [4 inputs: f0.x, f0.y, f1.x, f1.y][rows / 4]
+var<workgroup> in_combo: array<u32, TILE_ROWS>;          // flag combination of each row
+var<workgroup> queue: array<u32, TILE_ROWS + CHANNELS>;  // a tile and one retrieval step
 var<workgroup> scan: array<u32, CHANNELS>;
 var<workgroup> run_max: array<f32, MAX_HEADS>;
 var<workgroup> run_sum: array<f32, MAX_HEADS>;
@@ -66,43 +67,10 @@ fn live_boxes(first: u32, count: u32, a: Anchor, lid: u32) -> u32 {
 fn first_layer(at: u32, plane: u32, rg: u32, cg: u32) -> Block {
     let c = cg * 2u;
     var b = block_splat(nw.v[at + 32u + c], nw.v[at + 33u + c]);
-    let x = plane * 16u + rg * 2u;
-    b = block_fma(b, in_plane[x], in_plane[x + 1u], nw.v[at + c], nw.v[at + 1u + c]);
-    b = block_fma(b, in_plane[x + 16u], in_plane[x + 17u], nw.v[at + 16u + c], nw.v[at + 17u + c]);
+    b = block_fma(b, plane_rows(plane, rg), nw.v[at + c], nw.v[at + 1u + c]);
+    b = block_fma(b, plane_rows(plane + 1u, rg), nw.v[at + 16u + c], nw.v[at + 17u + c]);
     b = block_layer_norm(b, rg, cg, nw.v[at + 48u + c], nw.v[at + 49u + c], nw.v[at + 64u + c], nw.v[at + 65u + c]);
     return block_relu(b);
-}
-
-// The per-row starting value of z: base + the row's three categorical embeddings.
-fn combo_block(rg: u32, cg: u32) -> Block {
-    let j = rg * 8u;
-    let c = cg * 2u;
-    var b: Block;
-    let f0 = in_combo[j + 0u] * 16u + c;
-    b.r0a = combos[f0];
-    b.r0b = combos[f0 + 1u];
-    let f1 = in_combo[j + 1u] * 16u + c;
-    b.r1a = combos[f1];
-    b.r1b = combos[f1 + 1u];
-    let f2 = in_combo[j + 2u] * 16u + c;
-    b.r2a = combos[f2];
-    b.r2b = combos[f2 + 1u];
-    let f3 = in_combo[j + 3u] * 16u + c;
-    b.r3a = combos[f3];
-    b.r3b = combos[f3 + 1u];
-    let f4 = in_combo[j + 4u] * 16u + c;
-    b.r4a = combos[f4];
-    b.r4b = combos[f4 + 1u];
-    let f5 = in_combo[j + 5u] * 16u + c;
-    b.r5a = combos[f5];
-    b.r5b = combos[f5 + 1u];
-    let f6 = in_combo[j + 6u] * 16u + c;
-    b.r6a = combos[f6];
-    b.r6b = combos[f6 + 1u];
-    let f7 = in_combo[j + 7u] * 16u + c;
-    b.r7a = combos[f7];
-    b.r7b = combos[f7 + 1u];
-    return b;
 }
 
 // n_j for every queued row of the tile, left in `act` ([feature][row]).
@@ -135,7 +103,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let a = anchor_of(mode, slot);
     let scene = a.scene;
     let heads = params.heads;
-    // Block coordinates of this invocation in a 64 x 64 tile.
+    // Block coordinates of this invocation in the tile.
     let rg = lid / 8u;
     let cg = lid % 8u;
 
@@ -155,15 +123,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let hidden = max(layer_norm(first, lid, params.origin_mlp.norm), 0.0);
     stage(hidden, lid);
     let base = with_lane_biases(linear_out(params.origin_mlp.second, lid), lid);
-    for (var f = 0u; f < 12u; f = f + 1u) {
-        let is_int = f / 6u;
-        let turn = (f / 2u) % 3u;
-        let is_tc = f % 2u;
-        let e = nw.v[E_INT + is_int * 16u + lid / 4u][lid % 4u]
-            + nw.v[E_TURN + turn * 16u + lid / 4u][lid % 4u]
-            + nw.v[E_TC + is_tc * 16u + lid / 4u][lid % 4u];
-        combos[f * 16u + lid / 4u][lid % 4u] = base + e;
-    }
+    combos_prepare(base, lid);
     if (lid < MAX_HEADS) {
         run_max[lid] = NEG_BIG;
         run_sum[lid] = 1.0;
@@ -182,7 +142,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     loop {
         // 2. Retrieval: fill the queue up to a full tile.
         loop {
-            if (queued >= CHANNELS) {
+            if (queued >= TILE_ROWS) {
                 break;
             }
             if (walk.next >= walk.stop) {
@@ -217,7 +177,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         if (queued == 0u) {
             break;
         }
-        let tile = min(queued, CHANNELS);
+        let tile = min(queued, TILE_ROWS);
         workgroupBarrier();
 
         // 3a. Edge inputs of row lid, then the tile's embeddings n_j into `act`.
@@ -231,41 +191,18 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             let turn = (lane.flags >> 1u) & 3u;
             combo = (lane.flags & 1u) * 6u + turn * 2u + ((lane.flags >> 3u) & 1u);
         }
-        in_plane[lid / 4u][lid % 4u] = f0.x;
-        in_plane[16u + lid / 4u][lid % 4u] = f0.y;
-        in_plane[32u + lid / 4u][lid % 4u] = f1.x;
-        in_plane[48u + lid / 4u][lid % 4u] = f1.y;
-        in_combo[lid] = combo;
+        if (lid < TILE_ROWS) {
+            in_plane[lid / 4u][lid % 4u] = f0.x;
+            in_plane[TILE_QUADS + lid / 4u][lid % 4u] = f0.y;
+            in_plane[2u * TILE_QUADS + lid / 4u][lid % 4u] = f1.x;
+            in_plane[3u * TILE_QUADS + lid / 4u][lid % 4u] = f1.y;
+            in_combo[lid] = combo;
+        }
         workgroupBarrier();
         encode_tile(rg, cg);
 
-        // 3b. Logits: rows rg*8.. for head cg (lane), l = kq_h . n_j.
-        var l_lo = vec4<f32>(0.0);
-        var l_hi = vec4<f32>(0.0);
-        if (cg < heads) {
-            for (var i4 = 0u; i4 < 16u; i4 = i4 + 1u) {
-                let k = folded_key[cg * 16u + i4];
-                let at = i4 * 64u + rg * 2u;
-                l_lo = fma(vec4<f32>(k.x), act[at], l_lo);
-                l_hi = fma(vec4<f32>(k.x), act[at + 1u], l_hi);
-                l_lo = fma(vec4<f32>(k.y), act[at + 16u], l_lo);
-                l_hi = fma(vec4<f32>(k.y), act[at + 17u], l_hi);
-                l_lo = fma(vec4<f32>(k.z), act[at + 32u], l_lo);
-                l_hi = fma(vec4<f32>(k.z), act[at + 33u], l_hi);
-                l_lo = fma(vec4<f32>(k.w), act[at + 48u], l_lo);
-                l_hi = fma(vec4<f32>(k.w), act[at + 49u], l_hi);
-            }
-        }
-        let w_at = rg * 16u + cg / 4u;
-        let w_c = cg % 4u;
-        per_head[w_at + 0u][w_c] = l_lo.x;
-        per_head[w_at + 2u][w_c] = l_lo.y;
-        per_head[w_at + 4u][w_c] = l_lo.z;
-        per_head[w_at + 6u][w_c] = l_lo.w;
-        per_head[w_at + 8u][w_c] = l_hi.x;
-        per_head[w_at + 10u][w_c] = l_hi.y;
-        per_head[w_at + 12u][w_c] = l_hi.z;
-        per_head[w_at + 14u][w_c] = l_hi.w;
+        // 3b. Logits: this block's rows for head cg (lane), l = kq_h . n_j.
+        block_logits(rg, cg, heads);
         workgroupBarrier();
 
         // 3c. Online softmax bookkeeping (lane = head): logits become weights exp(l - max).
@@ -280,7 +217,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             let new_max = max(old_max, tile_max);
             let fix = exp(old_max - new_max);
             var sum = run_sum[lid] * fix;
-            for (var j = 0u; j < CHANNELS; j = j + 1u) {
+            for (var j = 0u; j < TILE_ROWS; j = j + 1u) {
                 var p = 0.0;
                 if (j < tile) {
                     p = exp(per_head[2u * j + at][c] - new_max);
@@ -298,7 +235,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         acc_lo *= vec4<f32>(run_fix[0], run_fix[1], run_fix[2], run_fix[3]);
         acc_hi *= vec4<f32>(run_fix[4], run_fix[5], run_fix[6], run_fix[7]);
         for (var j4 = 0u; j4 < (tile + 3u) / 4u; j4 = j4 + 1u) {
-            let v = act[lid * 16u + j4];
+            let v = act[lid * TILE_QUADS + j4];
             let w = 8u * j4;
             acc_lo = fma(vec4<f32>(v.x), per_head[w], acc_lo);
             acc_hi = fma(vec4<f32>(v.x), per_head[w + 1u], acc_hi);
@@ -309,10 +246,16 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             acc_lo = fma(vec4<f32>(v.w), per_head[w + 6u], acc_lo);
             acc_hi = fma(vec4<f32>(v.w), per_head[w + 7u], acc_hi);
         }
-        workgroupBarrier();
+        // The rest of the queue moves to its front: read before the barrier, written after it
+        // (with 32-row tiles the two ranges overlap).
         let rest = queued - tile;
+        var moved = 0u;
         if (lid < rest) {
-            queue[lid] = queue[CHANNELS + lid];
+            moved = queue[TILE_ROWS + lid];
+        }
+        workgroupBarrier();
+        if (lid < rest) {
+            queue[lid] = moved;
         }
         workgroupBarrier();
         queued = rest;

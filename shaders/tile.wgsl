@@ -1,9 +1,17 @@
-// Register tiles for attend.wgsl: each invocation holds an 8 x 8 block of a 64 x 64 activation
-// tile (8 neighbours, rows rg*8..rg*8+8; 8 channels, columns cg*8..cg*8+8) as 16 named vec4
-// values (never an indexed array, so every access stays in registers), and the helpers that
-// multiply, normalise and store such blocks. `Rows` holds one scalar per row of a block.
-// Row-wise LayerNorm sums cross the 8 invocations of a row group with `rows_across_group`,
-// defined by tile_rows.wgsl (workgroup memory) or tile_rows_subgroup.wgsl (subgroup sums).
+// Register tiles for attend.wgsl, 64 neighbours per tile: each invocation holds an 8 x 8 block
+// of a 64 x 64 activation tile (8 neighbours, rows rg*8..rg*8+8; 8 channels, columns
+// cg*8..cg*8+8) as 16 named vec4 values (never an indexed array, so every access stays in
+// registers), and the helpers that multiply, normalise and store such blocks, read the tile's
+// edge inputs and flag combinations, and form its logits. `Rows` holds one scalar per row of a
+// block. Row-wise LayerNorm sums cross the 8 invocations of a row group with
+// `rows_across_group`, defined by tile_rows.wgsl (workgroup memory) or tile_rows_subgroup.wgsl
+// (subgroup sums). tile_half.wgsl is the same for 32-neighbour tiles (WebGPU's default 16 KiB
+// of workgroup memory); attend.wgsl is written against either.
+
+const TILE_ROWS: u32 = 64u;   // neighbours per tile
+const TILE_QUADS: u32 = 16u;  // TILE_ROWS / 4: vec4s of one feature over the tile's rows
+
+var<workgroup> combos: array<vec4<f32>, 192>;  // [12 flag combinations][H / 4]: base + tables
 
 struct Block {
     r0a: vec4<f32>,  // row 0, columns 0-3
@@ -34,8 +42,16 @@ fn block_splat(a: vec4<f32>, b: vec4<f32>) -> Block {
     return Block(a, b, a, b, a, b, a, b, a, b, a, b, a, b, a, b);
 }
 
-// x + h_r * (wa, wb) for every row r, h = (lo, hi) one scalar per row (the 2-input layers).
-fn block_fma(x: Block, lo: vec4<f32>, hi: vec4<f32>, wa: vec4<f32>, wb: vec4<f32>) -> Block {
+// This block's rows of input plane `plane` of `in_plane` ([plane][TILE_QUADS]).
+fn plane_rows(plane: u32, rg: u32) -> Rows {
+    let x = plane * TILE_QUADS + rg * 2u;
+    return Rows(in_plane[x], in_plane[x + 1u]);
+}
+
+// x + h_r * (wa, wb) for every row r, h one scalar per row (the 2-input layers).
+fn block_fma(x: Block, h: Rows, wa: vec4<f32>, wb: vec4<f32>) -> Block {
+    let lo = h.lo;
+    let hi = h.hi;
     var y: Block;
     y.r0a = fma(vec4<f32>(lo.x), wa, x.r0a);
     y.r0b = fma(vec4<f32>(lo.x), wb, x.r0b);
@@ -214,4 +230,81 @@ fn block_product(x: Block, rg: u32, cg: u32, w: u32) -> Block {
         r7b = fma(vec4<f32>(hi.w), wb, r7b);
     }
     return Block(r0a, r0b, r1a, r1b, r2a, r2b, r3a, r3b, r4a, r4b, r5a, r5b, r6a, r6b, r7a, r7b);
+}
+
+// Keeps the per-anchor base z channel `lid` (`base`) with each of the 12 flag combinations'
+// categorical embeddings added: (e_int + e_turn) + e_tc, then base + that.
+fn combos_prepare(base: f32, lid: u32) {
+    for (var f = 0u; f < 12u; f = f + 1u) {
+        let is_int = f / 6u;
+        let turn = (f / 2u) % 3u;
+        let is_tc = f % 2u;
+        let e = nw.v[E_INT + is_int * 16u + lid / 4u][lid % 4u]
+            + nw.v[E_TURN + turn * 16u + lid / 4u][lid % 4u]
+            + nw.v[E_TC + is_tc * 16u + lid / 4u][lid % 4u];
+        combos[f * 16u + lid / 4u][lid % 4u] = base + e;
+    }
+}
+
+// The per-row starting value of z: base + the row's three categorical embeddings.
+fn combo_block(rg: u32, cg: u32) -> Block {
+    let j = rg * 8u;
+    let c = cg * 2u;
+    var b: Block;
+    let f0 = in_combo[j + 0u] * 16u + c;
+    b.r0a = combos[f0];
+    b.r0b = combos[f0 + 1u];
+    let f1 = in_combo[j + 1u] * 16u + c;
+    b.r1a = combos[f1];
+    b.r1b = combos[f1 + 1u];
+    let f2 = in_combo[j + 2u] * 16u + c;
+    b.r2a = combos[f2];
+    b.r2b = combos[f2 + 1u];
+    let f3 = in_combo[j + 3u] * 16u + c;
+    b.r3a = combos[f3];
+    b.r3b = combos[f3 + 1u];
+    let f4 = in_combo[j + 4u] * 16u + c;
+    b.r4a = combos[f4];
+    b.r4b = combos[f4 + 1u];
+    let f5 = in_combo[j + 5u] * 16u + c;
+    b.r5a = combos[f5];
+    b.r5b = combos[f5 + 1u];
+    let f6 = in_combo[j + 6u] * 16u + c;
+    b.r6a = combos[f6];
+    b.r6b = combos[f6 + 1u];
+    let f7 = in_combo[j + 7u] * 16u + c;
+    b.r7a = combos[f7];
+    b.r7b = combos[f7 + 1u];
+    return b;
+}
+
+// Logits of this block's rows for head cg (where cg < heads): l = kq_h . n_j over the tile in
+// `act`, into `per_head` ([rows][MAX_HEADS / 4]).
+fn block_logits(rg: u32, cg: u32, heads: u32) {
+    var l_lo = vec4<f32>(0.0);
+    var l_hi = vec4<f32>(0.0);
+    if (cg < heads) {
+        for (var i4 = 0u; i4 < 16u; i4 = i4 + 1u) {
+            let k = folded_key[cg * 16u + i4];
+            let at = i4 * 64u + rg * 2u;
+            l_lo = fma(vec4<f32>(k.x), act[at], l_lo);
+            l_hi = fma(vec4<f32>(k.x), act[at + 1u], l_hi);
+            l_lo = fma(vec4<f32>(k.y), act[at + 16u], l_lo);
+            l_hi = fma(vec4<f32>(k.y), act[at + 17u], l_hi);
+            l_lo = fma(vec4<f32>(k.z), act[at + 32u], l_lo);
+            l_hi = fma(vec4<f32>(k.z), act[at + 33u], l_hi);
+            l_lo = fma(vec4<f32>(k.w), act[at + 48u], l_lo);
+            l_hi = fma(vec4<f32>(k.w), act[at + 49u], l_hi);
+        }
+    }
+    let w_at = rg * 16u + cg / 4u;
+    let w_c = cg % 4u;
+    per_head[w_at + 0u][w_c] = l_lo.x;
+    per_head[w_at + 2u][w_c] = l_lo.y;
+    per_head[w_at + 4u][w_c] = l_lo.z;
+    per_head[w_at + 6u][w_c] = l_lo.w;
+    per_head[w_at + 8u][w_c] = l_hi.x;
+    per_head[w_at + 10u][w_c] = l_hi.y;
+    per_head[w_at + 12u][w_c] = l_hi.z;
+    per_head[w_at + 14u][w_c] = l_hi.w;
 }

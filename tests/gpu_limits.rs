@@ -1,8 +1,9 @@
 //! The GPU path under tighter adapters than this machine's: WebGPU's default limits (16 KiB of
-//! workgroup memory: the kernels that fit run and match the CPU, the others are refused naming
-//! the limit), the downlevel limits (refused, naming the limit), and the subgroup width the
-//! driver was asked for (`LP_NATIVE_VECTOR_WIDTH` on lavapipe: CI runs the GPU parity tests at
-//! 4, 8 and 16 invocations).
+//! workgroup memory: the tiled kernel in 32-row tiles and the per-neighbour kernel run and match
+//! the CPU; less workgroup memory than those need is refused naming the limit), the downlevel
+//! limits (refused, naming the limit), and the subgroup width the driver was asked for
+//! (`LP_NATIVE_VECTOR_WIDTH` on lavapipe: CI runs the GPU parity tests at 4, 8 and 16
+//! invocations).
 
 mod common;
 mod gpu_common;
@@ -10,7 +11,7 @@ mod gpu_common;
 use common::*;
 use gpu_common::*;
 use smartrefine::cpu::CpuBackend;
-use smartrefine::gpu::{AdapterRequirement, AttendKind, GpuBackend};
+use smartrefine::gpu::{AdapterRequirement, AttendKind, AttendTile, GpuBackend};
 use smartrefine::schedule::{Policy, refine};
 
 #[test]
@@ -19,34 +20,60 @@ fn default_limits_run_the_kernels_that_fit_and_name_the_limit_otherwise() {
     let Some(auto) = gpu_backend(&weights) else {
         return;
     };
-    let fits = auto.attend_kind() == AttendKind::PerNeighbour;
+    let per_neighbour = auto.attend_kind() == AttendKind::PerNeighbour;
+    if auto.attend_kind() == AttendKind::Tiled {
+        // With the adapter's own limits (lavapipe and GL offer 32 KiB or more): 64-row tiles.
+        assert_eq!(auto.attend_tile(), Some(AttendTile::Rows64));
+    }
     drop(auto);
-    let capped = GpuBackend::with_limits(
+    let batch = scenes("argo1");
+    let policy = Policy::fixed(weights.config.iterations);
+    let mut cpu = CpuBackend::new(weights.clone());
+    let want = refine(&mut cpu, &weights.config, &batch, &policy).unwrap();
+    // The tiled kernel fits WebGPU's 16 KiB in 32-row tiles, on every adapter.
+    let mut tiled = GpuBackend::with_attend_and_limits(
         weights.clone(),
         AdapterRequirement::Any,
+        AttendKind::Tiled,
         &wgpu::Limits::default(),
-    );
-    if fits {
+    )
+    .expect("the tiled kernel in 32-row tiles fits WebGPU's default limits");
+    assert_eq!(tiled.attend_tile(), Some(AttendTile::Rows32));
+    let got = refine(&mut tiled, &weights.config, &batch, &policy).unwrap();
+    assert_outputs_match("argo1, 32-row tiles under default limits", &got, &want);
+    drop(tiled);
+    if per_neighbour {
         // The per-neighbour kernel (software adapters, 8-wide subgroups) needs about 6 KiB.
-        let mut gpu = capped.expect("the per-neighbour kernel fits WebGPU's default limits");
-        let batch = scenes("argo1");
-        let policy = Policy::fixed(weights.config.iterations);
+        let mut gpu = GpuBackend::with_limits(
+            weights.clone(),
+            AdapterRequirement::Any,
+            &wgpu::Limits::default(),
+        )
+        .expect("the per-neighbour kernel fits WebGPU's default limits");
+        assert_eq!(gpu.attend_kind(), AttendKind::PerNeighbour);
         let got = refine(&mut gpu, &weights.config, &batch, &policy).unwrap();
-        let mut cpu = CpuBackend::new(weights.clone());
-        let want = refine(&mut cpu, &weights.config, &batch, &policy).unwrap();
         assert_outputs_match("argo1 under default limits", &got, &want);
-    } else {
-        let err = capped
-            .err()
-            .expect("the tiled kernel needs more than 16 KiB")
-            .to_string();
-        assert!(
-            err.contains("`attend` kernel")
-                && err.contains("max_compute_workgroup_storage_size = 16384")
-                && err.contains("Device::Cpu"),
-            "{err}"
-        );
     }
+    // Less workgroup memory than even 32-row tiles need: refused naming the limit.
+    let tight = wgpu::Limits {
+        max_compute_workgroup_storage_size: 12288,
+        ..wgpu::Limits::default()
+    };
+    let err = GpuBackend::with_attend_and_limits(
+        weights.clone(),
+        AdapterRequirement::Any,
+        AttendKind::Tiled,
+        &tight,
+    )
+    .err()
+    .expect("32-row tiles need more than 12 KiB")
+    .to_string();
+    assert!(
+        err.contains("`attend` kernel")
+            && err.contains("max_compute_workgroup_storage_size = 12288")
+            && err.contains("Device::Cpu"),
+        "{err}"
+    );
     let downlevel = GpuBackend::with_limits(
         weights.clone(),
         AdapterRequirement::Any,

@@ -52,6 +52,10 @@ pub struct BenchArgs {
     /// Also print the cost model's per-kernel table (markdown).
     #[arg(long)]
     cost: bool,
+    /// Neighbours per tile of the attention kernel the cost model assumes: 64, or 32 (the
+    /// configuration within WebGPU's default 16 KiB of workgroup memory).
+    #[arg(long, default_value_t = 64)]
+    tile_rows: u64,
     /// Also time the same agents as one-agent scenes (each with a copy of its scene's lane
     /// points, `SceneBatch::one_agent_scenes`), in the same batches, passes alternating with the
     /// multi-agent ones: time per agent of both, their ratio per pair of passes, and the
@@ -90,6 +94,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let policy = args.policy.policy(weights.config.iterations)?;
     let card = Card::named(&args.card)?;
+    if args.tile_rows != 32 && args.tile_rows != 64 {
+        return Err(Error::Input(format!(
+            "--tile-rows {}: the attention kernel's tiles are 64 or 32 rows",
+            args.tile_rows
+        )));
+    }
     let config = weights.config.clone();
     let mut engine = Engine::new(weights, args.engine.device)?;
     let size = args.batch.unwrap_or(file.scenes()).clamp(1, file.scenes());
@@ -101,7 +111,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let mut counts = RunCounts::default();
     for b in &batches {
         let out = engine.refine(b, &policy)?;
-        counts.add(&RunCounts::of(b, &out)?);
+        counts.add(&RunCounts::with_tiles(b, &out, args.tile_rows)?);
         let w = Work::of(&out);
         work.scenes += w.scenes;
         work.neighbours += w.neighbours;

@@ -1,18 +1,21 @@
 //! Dispatcher of the retrieval/attention kernels: exact radius retrieval, edge encoding in the
 //! anchor frame and multi-head cross-attention with an online softmax, fused per anchor, for one
 //! segment block. Two kernels compute it: `shaders/attend.wgsl` (tiles of neighbours in
-//! workgroup memory, one invocation per channel; every adapter) and `shaders/attend_neighbours.wgsl`
-//! (one invocation per neighbour, the per-neighbour weights compiled into the code, one pipeline
-//! per segment block; software adapters with 8-wide subgroups, where it is several times faster).
+//! workgroup memory, one invocation per channel; every adapter: tiles of 64 neighbours, or of 32
+//! where the adapter offers less workgroup memory than that needs, as WebGPU's default 16 KiB)
+//! and `shaders/attend_neighbours.wgsl` (one invocation per neighbour, the per-neighbour weights
+//! compiled into the code, one pipeline per segment block; software adapters with 8-wide
+//! subgroups, where it is several times faster).
 
 use bytemuck::{Pod, Zeroable};
 
-use super::bindings::{Binding, Resource, read, window, write};
+use super::bindings::{self, Binding, Resource, read, window, write};
 use super::context::GpuContext;
 use super::neighbour_code::{neighbour_code, splice};
 use super::pipelines::{
-    ATTEND, ATTEND_IO, ATTEND_NEIGHBOURS, GEOMETRY, Grid, Kernel, KernelOp, KernelSpec,
-    PARAMS_RECORD, SUBGROUP_WIDTH, TILE, TILE_ROWS, TILE_ROWS_SUBGROUP,
+    ATTEND, ATTEND_IO, ATTEND_NEIGHBOURS, GEOMETRY, Grid, Kernel, KernelOp, KernelSpec, OVERRIDES,
+    PARAMS_RECORD, SUBGROUP_WIDTH, TILE, TILE_HALF, TILE_HALF_ROWS, TILE_HALF_ROWS_SUBGROUP,
+    TILE_ROWS, TILE_ROWS_SUBGROUP,
 };
 use super::weights::{AttentionAt, BlockAt, LaneEmbedAt, NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS};
 use crate::error::{Error, Result};
@@ -96,9 +99,31 @@ pub enum AttendKind {
     PerNeighbour,
 }
 
+/// The neighbour tiles of attend.wgsl: the tile file it is built with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tile {
+    /// 64 neighbours per tile, 8 x 8 register blocks (tile.wgsl): 29 KiB of workgroup memory.
+    Rows64,
+    /// 32 neighbours per tile, 4 x 8 register blocks (tile_half.wgsl): within 16 KiB.
+    Rows32,
+}
+
+impl Tile {
+    /// Largest first: the order a backend tries them in.
+    pub const ALL: [Tile; 2] = [Tile::Rows64, Tile::Rows32];
+
+    /// Neighbours per tile.
+    pub fn rows(self) -> u32 {
+        match self {
+            Tile::Rows64 => 64,
+            Tile::Rows32 => 32,
+        }
+    }
+}
+
 /// The built kernel(s): one for every segment block, or one per block.
 pub enum AttendKernels {
-    Tiled(Kernel),
+    Tiled(Kernel, Tile),
     PerNeighbour(Vec<Kernel>),
 }
 
@@ -118,7 +143,7 @@ impl AttendKernels {
             }
         };
         if !per_neighbour {
-            return tiled(ctx).map(Self::Tiled);
+            return tiled(ctx);
         }
         let heads = weights.config.num_heads;
         weights
@@ -133,7 +158,7 @@ impl AttendKernels {
     /// its neighbour-weights window where it reads one (the tiled kernel).
     pub fn for_segment(&self, segment: usize) -> (usize, Option<u32>) {
         match self {
-            Self::Tiled(_) => (0, Some((segment as u64 * NEIGHBOUR_STRIDE_BYTES) as u32)),
+            Self::Tiled(..) => (0, Some((segment as u64 * NEIGHBOUR_STRIDE_BYTES) as u32)),
             Self::PerNeighbour(ks) => (segment.min(ks.len().saturating_sub(1)), None),
         }
     }
@@ -141,32 +166,41 @@ impl AttendKernels {
     /// Every distinct kernel (one bind group each).
     pub fn all(&self) -> Vec<&Kernel> {
         match self {
-            Self::Tiled(k) => vec![k],
+            Self::Tiled(k, _) => vec![k],
             Self::PerNeighbour(ks) => ks.iter().collect(),
+        }
+    }
+
+    /// The tiles of the tiled kernel, where it runs.
+    pub fn tile(&self) -> Option<Tile> {
+        match self {
+            Self::Tiled(_, tile) => Some(*tile),
+            Self::PerNeighbour(_) => None,
         }
     }
 
     pub fn kind(&self) -> AttendKind {
         match self {
-            Self::Tiled(_) => AttendKind::Tiled,
+            Self::Tiled(..) => AttendKind::Tiled,
             Self::PerNeighbour(_) => AttendKind::PerNeighbour,
         }
     }
 }
 
-/// attend.wgsl with its LayerNorm row sums by subgroup operations (`subgroup_rows`: where a
-/// subgroup is exactly one row group of the register tiles, 8 invocations) or through workgroup
-/// memory.
-pub fn tiled_spec(subgroup_rows: bool) -> KernelSpec {
-    let rows = if subgroup_rows {
-        TILE_ROWS_SUBGROUP
-    } else {
-        TILE_ROWS
+/// attend.wgsl with tiles `tile` and its LayerNorm row sums by subgroup operations
+/// (`subgroup_rows`: where a subgroup is exactly one row group of the register tiles, 8
+/// invocations) or through workgroup memory.
+pub fn tiled_spec(subgroup_rows: bool, tile: Tile) -> KernelSpec {
+    let (tiles, rows) = match (tile, subgroup_rows) {
+        (Tile::Rows64, true) => (TILE, TILE_ROWS_SUBGROUP),
+        (Tile::Rows64, false) => (TILE, TILE_ROWS),
+        (Tile::Rows32, true) => (TILE_HALF, TILE_HALF_ROWS_SUBGROUP),
+        (Tile::Rows32, false) => (TILE_HALF, TILE_HALF_ROWS),
     };
     KernelSpec::new(
         OP.label,
         true,
-        &[TILE, rows, GEOMETRY, ATTEND_IO, ATTEND],
+        &[tiles, rows, GEOMETRY, ATTEND_IO, ATTEND],
         BINDINGS,
     )
 }
@@ -183,8 +217,21 @@ pub fn per_neighbour_spec(block: &SegmentBlock, heads: usize) -> Result<KernelSp
     ))
 }
 
-fn tiled(ctx: &GpuContext) -> Result<Kernel> {
-    Kernel::new(ctx, tiled_spec(ctx.subgroup_size == Some(8)))
+/// The tiled kernel with the largest tiles whose workgroup memory the adapter offers (the
+/// smallest, refused naming the limit, where none fits).
+fn tiled(ctx: &GpuContext) -> Result<AttendKernels> {
+    let subgroup_rows = ctx.subgroup_size == Some(8);
+    let offered = ctx.limits.max_compute_workgroup_storage_size;
+    let tile = Tile::ALL
+        .into_iter()
+        .find(|&tile| {
+            let spec = tiled_spec(subgroup_rows, tile);
+            bindings::workgroup_bytes(spec.label, &spec.source, &OVERRIDES)
+                .is_ok_and(|need| need <= offered)
+        })
+        .unwrap_or(Tile::Rows32);
+    let kernel = Kernel::new(ctx, tiled_spec(subgroup_rows, tile))?;
+    Ok(AttendKernels::Tiled(kernel, tile))
 }
 
 pub fn params(

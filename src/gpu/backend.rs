@@ -9,7 +9,7 @@ use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
 use super::adapter::AdapterRequirement;
-use super::attend::{self, AttendKind};
+use super::attend::{self, AttendKind, Tile as AttendTile};
 use super::bindings::{BatchShape, PARAMS_RECORD, Resource};
 use super::buffers::{BatchBuffers, FINISH_READS, readback_bytes};
 use super::context::{GpuContext, Requirements};
@@ -83,6 +83,16 @@ impl GpuBackend {
         kind: AttendKind,
     ) -> Result<Self> {
         Self::build(weights, requirement, true, kind, None)
+    }
+
+    /// `with_attend` on a device with no limit better than `cap`'s.
+    pub fn with_attend_and_limits(
+        weights: Arc<Weights>,
+        requirement: AdapterRequirement,
+        kind: AttendKind,
+        cap: &wgpu::Limits,
+    ) -> Result<Self> {
+        Self::build(weights, requirement, true, kind, Some(cap))
     }
 
     /// `new` with the kernels every adapter runs, never subgroup operations (to compare the
@@ -171,6 +181,12 @@ impl GpuBackend {
     /// The retrieval/attention kernel this backend runs (`Tiled` or `Lanes`).
     pub fn attend_kind(&self) -> AttendKind {
         self.kernels.attend_kind()
+    }
+
+    /// The tiles of the tiled retrieval/attention kernel, where it runs (the largest whose
+    /// workgroup memory the adapter offers).
+    pub fn attend_tile(&self) -> Option<AttendTile> {
+        self.kernels.attend_tile()
     }
 
     /// The shape of a batch like `batch` of `scenes` scenes run for up to `max_iterations`.

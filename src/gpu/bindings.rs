@@ -296,7 +296,6 @@ fn check_module(label: &str, module: &naga::Module, bindings: &[Binding]) -> Res
 /// The workgroup memory `source` declares, bytes: every `var<workgroup>` rounded up to 16 bytes,
 /// as WebGPU counts it against `max_compute_workgroup_storage_size`; array sizes that are
 /// override expressions are evaluated with the values in `overrides` (what the pipeline sets).
-#[cfg(test)]
 pub fn workgroup_bytes(label: &str, source: &str, overrides: &[(&str, f64)]) -> Result<u32> {
     workgroup_bytes_of(label, &parse(label, source)?, overrides)
 }
@@ -410,8 +409,10 @@ mod tests {
         let mut specs = vec![
             start::spec(),
             anchors::spec(),
-            attend::tiled_spec(false),
-            attend::tiled_spec(true),
+            attend::tiled_spec(false, attend::Tile::Rows64),
+            attend::tiled_spec(true, attend::Tile::Rows64),
+            attend::tiled_spec(false, attend::Tile::Rows32),
+            attend::tiled_spec(true, attend::Tile::Rows32),
             update::spec(),
             head::spec(),
         ];
@@ -499,7 +500,7 @@ mod tests {
             ),
             (
                 "AttendParams",
-                attend::tiled_spec(false),
+                attend::tiled_spec(false, attend::Tile::Rows64),
                 size_of::<attend::AttendParams>(),
             ),
             (
@@ -528,17 +529,34 @@ mod tests {
             16 * 16 + 32
         );
         // The tiled kernel's arrays (without subgroups: the row partials too).
-        let without = attend::tiled_spec(false);
-        let with = attend::tiled_spec(true);
         let overrides = super::super::pipelines::OVERRIDES;
-        let a = workgroup_bytes("attend", &without.source, &overrides).unwrap();
-        let b = workgroup_bytes("attend", &with.source, &overrides).unwrap();
+        let bytes = |subgroups, tile| {
+            let spec = attend::tiled_spec(subgroups, tile);
+            workgroup_bytes("attend", &spec.source, &overrides).unwrap()
+        };
+        let (a, b) = (
+            bytes(false, attend::Tile::Rows64),
+            bytes(true, attend::Tile::Rows64),
+        );
+        let (a32, b32) = (
+            bytes(false, attend::Tile::Rows32),
+            bytes(true, attend::Tile::Rows32),
+        );
         assert_eq!(a - b, 2048);
-        // The per-neighbour kernel fits WebGPU's default 16 KiB; the tiled one does not.
+        assert_eq!(a32 - b32, 1024);
+        // The per-neighbour kernel and the 32-row tiled one fit WebGPU's default 16 KiB; the
+        // 64-row tiled one does not.
         let weights = Weights::initialised(ModelConfig::for_tests(30, 3), 7);
         let per_neighbour = attend::per_neighbour_spec(&weights.blocks[0], 8).unwrap();
         let c = workgroup_bytes("attend", &per_neighbour.source, &overrides).unwrap();
-        eprintln!("workgroup bytes: tiled {a} ({b} with subgroup row sums), per-neighbour {c}");
-        assert!(c <= 16384 && a > 16384, "{c} {a}");
+        eprintln!(
+            "workgroup bytes: tiled {a} ({b} with subgroup row sums), 32-row tiles {a32} ({b32}), \
+             per-neighbour {c}"
+        );
+        let default = wgpu::Limits::default().max_compute_workgroup_storage_size;
+        assert!(
+            c <= default && a32 <= default && a > default,
+            "{c} {a32} {a}"
+        );
     }
 }

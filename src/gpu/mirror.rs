@@ -201,7 +201,7 @@ fn check<T: Mirror>(source: &str, name: &str) {
 
 #[test]
 fn every_mirror_has_the_fields_and_offsets_of_its_wgsl_struct() {
-    let attend = attend::tiled_spec(false).source;
+    let attend = attend::tiled_spec(false, attend::Tile::Rows64).source;
     check::<StartParams>(&start::spec().source, "StartParams");
     check::<AnchorsParams>(&anchors::spec().source, "AnchorsParams");
     check::<AttendParams>(&attend, "AttendParams");

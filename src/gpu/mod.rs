@@ -32,5 +32,5 @@ mod upload;
 mod weights;
 
 pub use adapter::{AdapterRequirement, AdapterSummary};
-pub use attend::AttendKind;
+pub use attend::{AttendKind, Tile as AttendTile};
 pub use backend::{DispatchStats, GpuBackend};

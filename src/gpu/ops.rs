@@ -190,6 +190,10 @@ impl Kernels {
     pub fn attend_kind(&self) -> AttendKind {
         self.attend.kind()
     }
+
+    pub fn attend_tile(&self) -> Option<attend::Tile> {
+        self.attend.tile()
+    }
 }
 
 #[cfg(test)]

@@ -37,6 +37,10 @@ pub const ATTEND_NEIGHBOURS: &str = include_str!("../../shaders/attend_neighbour
 pub const TILE: &str = include_str!("../../shaders/tile.wgsl");
 pub const TILE_ROWS: &str = include_str!("../../shaders/tile_rows.wgsl");
 pub const TILE_ROWS_SUBGROUP: &str = include_str!("../../shaders/tile_rows_subgroup.wgsl");
+pub const TILE_HALF: &str = include_str!("../../shaders/tile_half.wgsl");
+pub const TILE_HALF_ROWS: &str = include_str!("../../shaders/tile_half_rows.wgsl");
+pub const TILE_HALF_ROWS_SUBGROUP: &str =
+    include_str!("../../shaders/tile_half_rows_subgroup.wgsl");
 pub const UPDATE: &str = include_str!("../../shaders/update.wgsl");
 pub const HEAD: &str = include_str!("../../shaders/head.wgsl");
 

@@ -7,8 +7,11 @@
 use crate::error::{Error, Result};
 use crate::scene::{RefineOutput, SceneBatch};
 
-/// Rows of a neighbour tile in `attend.wgsl` (one per invocation).
+/// Rows of a neighbour tile in `attend.wgsl` (one per invocation) where the adapter offers the
+/// workgroup memory (29 KiB; every hardware GPU of the cost model's cards).
 pub const TILE_ROWS: u64 = 64;
+/// Rows of its tiles within WebGPU's default 16 KiB of workgroup memory (`tile_half.wgsl`).
+pub const SMALL_TILE_ROWS: u64 = 32;
 /// Invocations per workgroup of `anchors.wgsl` (`ELEMENTS`).
 pub const ANCHOR_GROUP: u64 = 64;
 
@@ -29,7 +32,10 @@ pub struct RunCounts {
     pub anchor_groups: u64,
     /// Neighbours retrieved, summed over every anchor (the model's edge count).
     pub neighbours: u64,
-    /// Tiles of up to 64 neighbours the attention kernel encoded: sum of ceil(e / 64).
+    /// Neighbours per tile of the attention kernel (`TILE_ROWS` or `SMALL_TILE_ROWS`).
+    pub tile_rows: u64,
+    /// Tiles of up to `tile_rows` neighbours the attention kernel encoded: sum of
+    /// ceil(e / tile_rows).
     pub tiles: u64,
     /// Row quads of those tiles (the weighted sums run over ceil(rows / 4) quads).
     pub tile_quads: u64,
@@ -55,8 +61,18 @@ pub struct RunCounts {
 }
 
 impl RunCounts {
-    /// The counts of one refined batch.
+    /// The counts of one refined batch, tiles of `TILE_ROWS`.
     pub fn of(batch: &SceneBatch, out: &RefineOutput) -> Result<Self> {
+        Self::with_tiles(batch, out, TILE_ROWS)
+    }
+
+    /// The counts of one refined batch with tiles of `tile_rows` (at least 4, a multiple of 4).
+    pub fn with_tiles(batch: &SceneBatch, out: &RefineOutput, tile_rows: u64) -> Result<Self> {
+        if tile_rows < 4 || tile_rows % 4 != 0 {
+            return Err(Error::Input(format!(
+                "cost model: tiles of {tile_rows} rows; the kernel's are a multiple of 4"
+            )));
+        }
         // Rows are agents; lane points are per scene, held once for all of its agents.
         let s = out.agents();
         let (k, n, i_max) = (out.modes, out.segments, out.max_iterations);
@@ -86,6 +102,7 @@ impl RunCounts {
             segments: n as u64,
             lane_points: batch.lane_offsets[scenes].saturating_sub(batch.lane_offsets[0]) as u64,
             edge_slots: out.edges.len() as u64,
+            tile_rows,
             ..Self::default()
         };
         let iterations = ran.iter().copied().max().unwrap_or(0);
@@ -108,12 +125,12 @@ impl RunCounts {
                     for mode in 0..k {
                         let e =
                             out.edges[((scene * i_max + i) * n + segment) * k + mode].max(0) as u64;
-                        let tiles = e.div_ceil(TILE_ROWS);
+                        let tiles = e.div_ceil(tile_rows);
                         c.neighbours += e;
                         c.tiles += tiles;
                         if tiles > 0 {
-                            let last = e - (tiles - 1) * TILE_ROWS;
-                            c.tile_quads += (tiles - 1) * (TILE_ROWS / 4) + last.div_ceil(4);
+                            let last = e - (tiles - 1) * tile_rows;
+                            c.tile_quads += (tiles - 1) * (tile_rows / 4) + last.div_ceil(4);
                             c.anchors_with_neighbours += 1;
                         }
                         c.lanes_scanned += lanes(scene);
@@ -136,6 +153,7 @@ impl RunCounts {
         self.scene_iterations += other.scene_iterations;
         self.anchor_groups += other.anchor_groups;
         self.neighbours += other.neighbours;
+        self.tile_rows = self.tile_rows.max(other.tile_rows);
         self.tiles += other.tiles;
         self.tile_quads += other.tile_quads;
         self.anchors_with_neighbours += other.anchors_with_neighbours;

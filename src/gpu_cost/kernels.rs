@@ -6,7 +6,8 @@
 //!   norms, activations, exponentials and the retrieval's distance tests are not counted).
 //!   They equal the model's share (`model_flops`) except in `attend`, which folds the keys into
 //!   the query, applies the values once to the weighted mean, runs the origin MLP once per
-//!   anchor and always encodes whole 64-row tiles; the `model_flops` of the five kernels sum to
+//!   anchor and always encodes whole tiles (64 rows, or 32 within WebGPU's default limits,
+//!   `RunCounts::tile_rows`); the `model_flops` of the five kernels sum to
 //!   `crate::flops::Work::flops`.
 //! - `bytes_dram`: every workgroup's reads and writes go to device memory, weights included
 //!   (each workgroup reads every weight it applies once, `attend` its per-neighbour weights once
@@ -36,7 +37,8 @@ pub const ANCHOR_RECORD: u64 = 32;
 /// Bytes of a params record.
 pub const PARAMS_RECORD: u64 = 512;
 /// vec4s of a block's neighbour region read per tile (all but the categorical tables) and once
-/// per anchor (the tables), `attend.wgsl` / `weights.rs`.
+/// per anchor (the tables; per tile with 32-row tiles, which add them row by row),
+/// `attend.wgsl` / `weights.rs`.
 pub const NEIGHBOUR_TILE_VEC4: u64 = 3312;
 pub const NEIGHBOUR_TABLE_VEC4: u64 = 112;
 
@@ -132,10 +134,21 @@ pub fn kernel_costs(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> Ve
     // attend: one workgroup per anchor.
     let prologue_words = 2 * h + linear(h, h) + h * h + mlp(2, h) + 2 * h;
     let lin_v = linear(h, h);
+    // 64-row tiles read the categorical tables once per anchor, smaller ones once per tile.
+    let rows = if c.tile_rows == 0 {
+        TILE_ROWS
+    } else {
+        c.tile_rows
+    };
+    let tables_per_tile = rows < TILE_ROWS;
     let table_words = 4 * NEIGHBOUR_TABLE_VEC4;
-    let tile_words = 4 * NEIGHBOUR_TILE_VEC4;
+    let (anchor_tables, tile_words) = if tables_per_tile {
+        (0, 4 * (NEIGHBOUR_TILE_VEC4 + NEIGHBOUR_TABLE_VEC4))
+    } else {
+        (table_words, 4 * NEIGHBOUR_TILE_VEC4)
+    };
     let prologue_macs = 3 * h * h + 2 * h;
-    let tile_macs = 2 * TILE_ROWS * 2 * h + 3 * TILE_ROWS * h * h + heads * TILE_ROWS * h;
+    let tile_macs = 2 * rows * 2 * h + 3 * rows * h * h + heads * rows * h;
     let quad_macs = 8 * h * 4;
     let attend_act = ANCHOR_RECORD + SCENE_RECORD + 2 * h * F32 + F32;
     let attend_dispatches = it * per_iteration("attend", n);
@@ -149,10 +162,12 @@ pub fn kernel_costs(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> Ve
                 + c.anchors_with_neighbours * h * h
                 + c.tiles * tile_macs
                 + c.tile_quads * quad_macs),
-        bytes_l2: attend_dispatches * (prologue_words + lin_v + table_words + tile_words) * F32
+        bytes_l2: attend_dispatches
+            * (prologue_words + lin_v + table_words + 4 * NEIGHBOUR_TILE_VEC4)
+            * F32
             + anchors * attend_act
             + c.lanes_per_dispatch * LANE_RECORD,
-        bytes_dram: (anchors * (prologue_words + table_words)
+        bytes_dram: (anchors * (prologue_words + anchor_tables)
             + c.anchors_with_neighbours * lin_v
             + c.tiles * tile_words)
             * F32
@@ -160,7 +175,7 @@ pub fn kernel_costs(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> Ve
             + (c.lanes_scanned + c.neighbours) * LANE_RECORD,
         critical_flops: 2
             * (attend_dispatches * (prologue_macs + h * h)
-                + c.critical_tiles * (tile_macs + (TILE_ROWS / 4) * quad_macs)),
+                + c.critical_tiles * (tile_macs + (rows / 4) * quad_macs)),
     };
 
     // update: one workgroup per anchor; x and the attended vector in, x, the segment's

@@ -124,6 +124,37 @@ fn kernel_costs_match_the_shaders_by_hand() {
     assert_eq!(k[1].bytes_dram, 2 * (4 + 32 + 240 + 2 * 32));
 }
 
+/// `small` in the 32-row tiles of WebGPU's default limits: 65 neighbours are tiles of 32 + 32 +
+/// 1, 3 one tile; the tables are read per tile.
+#[test]
+fn small_tiles_cost_what_their_shader_reads_and_runs() {
+    let config = ModelConfig::for_tests(30, 2);
+    let out = output(2, 2, 1, &[1], &[65, 3, 0, 0]);
+    let counts = RunCounts::with_tiles(&batch(2, &[100]), &out, 32).unwrap();
+    assert_eq!(
+        (counts.tiles, counts.tile_quads, counts.critical_tiles),
+        (4, 18, 3)
+    );
+    let attend = &kernel_costs(&config, 128, &counts)[2];
+    // Per tile 8,192 + 3 x 131,072 + 8 x 2,048 = 417,792 multiply-adds.
+    assert_eq!(
+        attend.flops,
+        2 * (4 * 12_416 + 2 * 4_096 + 4 * 417_792 + 18 * 2_048)
+    );
+    assert_eq!(attend.model_flops, 2 * (68 * 25_088 + 4 * 4_096));
+    // Words per anchor 12,992, lin_v 4,160 twice, 13,248 + 448 per tile.
+    assert_eq!(
+        attend.bytes_dram,
+        (4 * 12_992 + 2 * 4_160 + 4 * 13_696) * 4 + 4 * 580 + 468 * 24
+    );
+    assert_eq!(attend.bytes_l2, 2 * 30_848 * 4 + 4 * 580 + 200 * 24);
+    assert_eq!(
+        attend.critical_flops,
+        2 * (2 * 16_512 + 3 * (417_792 + 8 * 2_048))
+    );
+    assert!(RunCounts::with_tiles(&batch(2, &[100]), &out, 30).is_err());
+}
+
 #[test]
 fn the_model_flops_of_the_kernels_are_the_runs_flops() {
     let (config, counts) = small();
