@@ -15,6 +15,7 @@ failure raises RuntimeError. The GIL is released while the engine computes.
 """
 
 from ._native import (
+    DEFAULT_AGENT_REDUCE,
     DEFAULT_REDUCE,
     DEFAULT_SPLIT,
     DEFAULT_STOP,
@@ -34,6 +35,7 @@ from ._native import (
 )
 
 __all__ = [
+    "DEFAULT_AGENT_REDUCE",
     "DEFAULT_REDUCE",
     "DEFAULT_SPLIT",
     "DEFAULT_STOP",

@@ -13,6 +13,7 @@ DEFAULT_THRESHOLD: float
 DEFAULT_REDUCE: str
 DEFAULT_SPLIT: str
 DEFAULT_STOP: str
+DEFAULT_AGENT_REDUCE: str
 GPU: bool
 __version__: str
 
@@ -34,6 +35,7 @@ class Engine:
         budget: Optional[float] = None,
         budget_split: str = ...,
         stop_rule: str = ...,
+        agent_reduce: str = ...,
     ) -> dict[str, np.ndarray]: ...
 
 def load_scenes(path: _Path) -> dict[str, Any]: ...

@@ -11,8 +11,8 @@ use pyo3::types::PyDict;
 use smartrefine::engine::{self, Device};
 use smartrefine::model::{ModelConfig, Weights};
 use smartrefine::schedule::{
-    BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP, DEFAULT_THRESHOLD, Policy,
-    ScoreReduce, StopRule,
+    AgentReduce, BudgetSplit, DEFAULT_AGENT_REDUCE, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP,
+    DEFAULT_THRESHOLD, Policy, ScoreReduce, StopRule,
 };
 
 use crate::arrays::ArraySource;
@@ -34,6 +34,7 @@ pub struct Engine {
     config: ModelConfig,
     described: String,
     parameters: usize,
+    family: &'static str,
 }
 
 fn load_weights(
@@ -76,12 +77,14 @@ impl Engine {
         let weights = load_weights(weights, metadata)?;
         let config = weights.config.clone();
         let parameters = weights.parameter_count();
+        let family = weights.family().name();
         let engine = py.detach(|| guarded(|| engine::Engine::new(weights, device)))?;
         Ok(Self {
             described: engine.describe(),
             engine: Mutex::new(engine),
             config,
             parameters,
+            family,
         })
     }
 
@@ -102,6 +105,8 @@ impl Engine {
         dict.set_item("radius_decay", written(c.radius_decay))?;
         dict.set_item("num_modes", c.num_modes)?;
         dict.set_item("parameters", self.parameters)?;
+        // "official", or "joint" for weights with `model = joint` (docs/joint.md).
+        dict.set_item("model", self.family)?;
         Ok(dict)
     }
 
@@ -127,7 +132,10 @@ impl Engine {
     /// scene; `score_reduce` (default `DEFAULT_REDUCE`): mean, max, min, top or weighted;
     /// `budget`: at most this many iterations per scene on average; `budget_split` (default
     /// `DEFAULT_SPLIT`): greedy, paced or even; `stop_rule` (default `DEFAULT_STOP`): fall (stop
-    /// when the score falls) or plateau:M (stop unless it rose by at least M).
+    /// when the score falls) or plateau:M (stop unless it rose by at least M); `agent_reduce`
+    /// (default `DEFAULT_AGENT_REDUCE`; joint weights only): how a scene's agents' scores become
+    /// the one score its decisions read (mean, min or max), as a scene's agents are refined
+    /// together or not at all (a budget then counts agent-iterations).
     #[pyo3(signature = (
         scenes,
         *,
@@ -138,6 +146,7 @@ impl Engine {
         budget = None,
         budget_split = DEFAULT_SPLIT.name(),
         stop_rule = DEFAULT_STOP.to_string(),
+        agent_reduce = DEFAULT_AGENT_REDUCE.name(),
     ))]
     #[allow(clippy::too_many_arguments)]
     fn refine<'py>(
@@ -151,6 +160,7 @@ impl Engine {
         budget: Option<f64>,
         budget_split: &str,
         stop_rule: String,
+        agent_reduce: &str,
     ) -> PyResult<Bound<'py, PyDict>> {
         let trained = self.config.iterations;
         let max_iterations = max_iterations.unwrap_or(trained);
@@ -180,7 +190,9 @@ impl Engine {
             stop: stop_rule
                 .parse::<StopRule>()
                 .map_err(|e| value_error(e.to_string()))?,
-            agents: smartrefine::schedule::DEFAULT_AGENT_REDUCE,
+            agents: agent_reduce
+                .parse::<AgentReduce>()
+                .map_err(|e| value_error(e.to_string()))?,
         };
         let batch = batch_from_py(scenes)?;
         let out = py.detach(|| {

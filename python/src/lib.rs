@@ -15,7 +15,9 @@ use pyo3::prelude::*;
 #[pymodule]
 mod _native {
     use pyo3::prelude::*;
-    use smartrefine::schedule::{DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP, DEFAULT_THRESHOLD};
+    use smartrefine::schedule::{
+        DEFAULT_AGENT_REDUCE, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP, DEFAULT_THRESHOLD,
+    };
 
     #[pymodule_export]
     use crate::engine::Engine;
@@ -32,6 +34,7 @@ mod _native {
         m.add("DEFAULT_REDUCE", DEFAULT_REDUCE.name())?;
         m.add("DEFAULT_SPLIT", DEFAULT_SPLIT.name())?;
         m.add("DEFAULT_STOP", DEFAULT_STOP.to_string())?;
+        m.add("DEFAULT_AGENT_REDUCE", DEFAULT_AGENT_REDUCE.name())?;
         m.add("GPU", cfg!(feature = "gpu"))?;
         m.add("__version__", env!("CARGO_PKG_VERSION"))?;
         Ok(())
