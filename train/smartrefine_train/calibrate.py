@@ -219,7 +219,9 @@ def fit(args) -> dict:
     for name, p in model.named_parameters():
         p.requires_grad_(name.startswith(HEAD_PREFIX))
     head = model.refine_score_decoder
-    train, val = torch.load(args.train, weights_only=False), torch.load(args.val, weights_only=False)
+    # Features already loaded (joint_calibrate's views) or the files of `features`.
+    train = getattr(args, "train_features", None) or torch.load(args.train, weights_only=False)
+    val = getattr(args, "val_features", None) or torch.load(args.val, weights_only=False)
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     optimizer = torch.optim.AdamW(head.parameters(), lr=args.lr, weight_decay=args.weight_decay)
@@ -258,6 +260,7 @@ def fit(args) -> dict:
                 "batch_size": args.batch_size, "weight_decay": args.weight_decay, "seed": args.seed,
                 "train": str(args.train), "val": str(args.val), "best_val_loss": best[0],
                 "train_scenes": s, "seconds": round(time.monotonic() - started, 1)}
+    settings.update(getattr(args, "settings_extra", None) or {})  # joint_calibrate's target
     (out_dir / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log))
     torch.save({n: v for n, v in model.state_dict().items() if n.startswith(HEAD_PREFIX)}, out_dir / "head.pt")
     if args.export:
