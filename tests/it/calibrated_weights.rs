@@ -1,14 +1,19 @@
 //! The shipped `-lanes` weights carry a calibrated quality-score head (issue 20) on the refiner of
 //! the previous files (`-lanes-v1`): every tensor but `refine_score_decoder.*` is the same, so on
 //! the official fixtures the two files give bit-identical trajectories, scales and logits after
-//! every fixed number of iterations, and different scores.
+//! every fixed number of iterations, and different scores. The same for the joint files
+//! (`-joint` against `-joint-v1`, issue 23) on interacting synthetic multi-agent scenes.
 
 use crate::common;
 
 use std::path::{Path, PathBuf};
 
+use smartrefine::data::backbone::Backbone;
+use smartrefine::data::synth::set::traffic_set;
+use smartrefine::data::synth::{AgentCount, SynthConfig};
 use smartrefine::engine::{Device, Engine};
 use smartrefine::model::Weights;
+use smartrefine::scene::SceneBatch;
 use smartrefine::schedule::Policy;
 use smartrefine::tensor_file::TensorFile;
 
@@ -23,11 +28,22 @@ fn bits(v: &[f32]) -> Vec<u32> {
 }
 
 fn same_refiner_new_head(config: &str) {
-    let new = shipped(&format!("{config}-lanes.safetensors"));
-    let old = shipped(&format!("{config}-lanes-v1.safetensors"));
+    let scenes = common::scenes(if config == "argo1" { "argo1" } else { "av2" });
+    same_tensors_but_the_head(
+        config,
+        &shipped(&format!("{config}-lanes.safetensors")),
+        &shipped(&format!("{config}-lanes-v1.safetensors")),
+        &scenes,
+    );
+}
+
+/// `new` holds `old`'s tensors bit for bit except `refine_score_decoder.*`, which changed; after
+/// 1..5 fixed iterations on `scenes` the two give the same trajectories, scales, logits and
+/// neighbour counts, and different scores.
+fn same_tensors_but_the_head(config: &str, new: &Path, old: &Path, scenes: &SceneBatch) {
     let (a, b) = (
-        TensorFile::open(&new).unwrap(),
-        TensorFile::open(&old).unwrap(),
+        TensorFile::open(new).unwrap(),
+        TensorFile::open(old).unwrap(),
     );
     let meta = a.metadata();
     assert!(
@@ -54,12 +70,16 @@ fn same_refiner_new_head(config: &str) {
         }
     }
     assert!(head_changed, "{config}: the score head was retrained");
+    assert_eq!(
+        meta.get("model"),
+        b.metadata().get("model"),
+        "{config}: the same model family"
+    );
 
-    let scenes = common::scenes(if config == "argo1" { "argo1" } else { "av2" });
     let mut engines =
-        [&new, &old].map(|p| Engine::new(Weights::load(p).unwrap(), Device::Cpu).unwrap());
+        [new, old].map(|p| Engine::new(Weights::load(p).unwrap(), Device::Cpu).unwrap());
     for n in 1..=5 {
-        let [x, y] = [0, 1].map(|e| engines[e].refine(&scenes, &Policy::fixed(n)).unwrap());
+        let [x, y] = [0, 1].map(|e| engines[e].refine(scenes, &Policy::fixed(n)).unwrap());
         assert_eq!(bits(&x.traj), bits(&y.traj), "{config} fixed {n}: traj");
         assert_eq!(bits(&x.scale), bits(&y.scale), "{config} fixed {n}: scale");
         assert_eq!(bits(&x.pi), bits(&y.pi), "{config} fixed {n}: pi");
@@ -80,4 +100,33 @@ fn argo1_calibration_changes_only_the_scores() {
 #[test]
 fn av2_calibration_changes_only_the_scores() {
     same_refiner_new_head("av2");
+}
+
+/// The joint files: four interacting synthetic scenes of 2-6 agents, lanes backbone (the one
+/// the joint weights were trained behind).
+fn joint_calibration_changes_only_the_scores(config: &str, synth: SynthConfig) {
+    let scenes = traffic_set(
+        synth,
+        4,
+        2323,
+        AgentCount { min: 2, max: 6 },
+        Backbone::Lanes,
+        &mut |_| {},
+    )
+    .batch;
+    assert!(scenes.agents() > scenes.scenes(), "multi-agent scenes");
+    let new = shipped(&format!("{config}-joint.safetensors"));
+    let old = shipped(&format!("{config}-joint-v1.safetensors"));
+    assert!(Weights::load(&new).unwrap().is_joint());
+    same_tensors_but_the_head(config, &new, &old, &scenes);
+}
+
+#[test]
+fn argo1_joint_calibration_changes_only_the_scores() {
+    joint_calibration_changes_only_the_scores("argo1", SynthConfig::ARGO1);
+}
+
+#[test]
+fn av2_joint_calibration_changes_only_the_scores() {
+    joint_calibration_changes_only_the_scores("av2", SynthConfig::AV2);
 }
