@@ -112,7 +112,7 @@ impl GpuBackend {
         cap: Option<&wgpu::Limits>,
     ) -> Result<Self> {
         let config = weights.config.clone();
-        if config.num_heads > attend::MAX_HEADS || HIDDEN % config.num_heads != 0 {
+        if config.num_heads > attend::MAX_HEADS || !HIDDEN.is_multiple_of(config.num_heads) {
             return Err(Error::Device(format!(
                 "the GPU kernels support 1 to {} attention heads dividing {HIDDEN}; the weights \
                  have {}",
@@ -122,7 +122,9 @@ impl GpuBackend {
         }
         let ctx = GpuContext::open(requirement, &requirements(subgroups), cap)?;
         let alignment = u64::from(ctx.limits.min_uniform_buffer_offset_alignment);
-        if PARAMS_RECORD % alignment != 0 || NEIGHBOUR_STRIDE_BYTES % alignment != 0 {
+        if !PARAMS_RECORD.is_multiple_of(alignment)
+            || !NEIGHBOUR_STRIDE_BYTES.is_multiple_of(alignment)
+        {
             return Err(Error::Device(format!(
                 "adapter {} needs min_uniform_buffer_offset_alignment = {alignment}, which does \
                  not divide the {PARAMS_RECORD}-byte params records",

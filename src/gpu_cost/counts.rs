@@ -68,7 +68,7 @@ impl RunCounts {
 
     /// The counts of one refined batch with tiles of `tile_rows` (at least 4, a multiple of 4).
     pub fn with_tiles(batch: &SceneBatch, out: &RefineOutput, tile_rows: u64) -> Result<Self> {
-        if tile_rows < 4 || tile_rows % 4 != 0 {
+        if tile_rows < 4 || !tile_rows.is_multiple_of(4) {
             return Err(Error::Input(format!(
                 "cost model: tiles of {tile_rows} rows; the kernel's are a multiple of 4"
             )));
