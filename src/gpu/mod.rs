@@ -5,10 +5,11 @@
 //! binds, checked against its WGSL), `buffers` (grow-only device buffers by resource), `weights`
 //! (parameter layout), `prelude` (the constants Rust and WGSL share, generated into every
 //! kernel), `pipelines` (sources, workgroup sizes, layouts), one dispatcher per kernel (each with
-//! its `OP`), `interact` (the joint model's interaction step), `neighbour_code` (the per-neighbour code specialised to a segment block's weights,
+//! its `OP`), `neighbour_code` (the per-neighbour code specialised to a segment block's weights,
 //! for software adapters), `ops` (the op list: an iteration's dispatches, the built kernels),
 //! `groups` (bind groups), `backend` (the scheduler's side), `trace` (an iteration kernel by
 //! kernel, for parity tests), `mirror` (tests: every Rust mirror against its WGSL struct).
+//! `interact` dispatches the joint model's interaction step (docs/joint.md).
 
 pub mod adapter;
 mod anchors;
