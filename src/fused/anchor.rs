@@ -1,8 +1,12 @@
-//! Encoding and attention for one anchor (the CPU twin of `cpu::encoder::{edge_embedding,
-//! attend}`), over tiles of neighbours stored feature-major (`tile.rs`).
+//! Encoding and attention for the anchors of one segment block (the CPU twin of
+//! `cpu::encoder::{edge_embedding, attend}`), over tiles of neighbours stored feature-major
+//! (`tile.rs`). The neighbours of all the block's anchors (one per mode) are packed back to back,
+//! so only the last tile is padded and a tile may hold the neighbours of several anchors: every
+//! per-neighbour layer is per slot, the per-anchor constants are filled per slot, and an anchor's
+//! scores, softmax and sums run over the tiles it touches with the other anchors' slots masked.
 //!
 //! Pass 1 builds each tile's embeddings `n_j` and per-head scores; the softmax then runs over all
-//! scores of the anchor; pass 2 sums `alpha_j n_j` per head. Exact rewrites halve the work:
+//! scores of an anchor; pass 2 sums `alpha_j n_j` per head. Exact rewrites halve the work:
 //! - keys are never formed: `q_h . (K_h n + b_h) = (K_h^T q_h) . n + q_h . b_h`, and the last
 //!   term is the same for every neighbour of a head, so it cancels in the softmax;
 //! - values are applied after the sum: `sum_j a_j (V_h n_j + c_h) = V_h (sum_j a_j n_j) + c_h`,
@@ -11,7 +15,7 @@
 //!   categorical embeddings enter the stacked second-layer product as a one-hot input.
 
 use super::interact::InteractScratch;
-use super::kernels::{W, dot_row};
+use super::kernels::{W, madd};
 use super::simd::Simd;
 use super::tile::{
     Column, TILE, columns, columns_mut, exp, layer_norm, layer_norm_stats, normed, product_all,
@@ -39,6 +43,15 @@ pub struct Scratch {
     totals: Vec<f32>,
     /// Lane-point indices retrieved for the current anchor.
     pub neighbours: Vec<u32>,
+    /// The packed neighbours of every anchor of the block, and the anchor each belongs to.
+    packed: Vec<u32>,
+    owners: Vec<u32>,
+    /// Per anchor: its packed range, position and rotation (sin, cos).
+    anchors: Vec<PackedAnchor>,
+    /// `[anchors][64]` per-anchor constants of the second layer, `[anchors][heads][64]` folded
+    /// queries.
+    bases: Vec<f32>,
+    qks: Vec<f32>,
     /// The joint model's interaction buffers.
     pub interact: InteractScratch,
 }
@@ -53,6 +66,11 @@ impl Scratch {
             sums: Vec::new(),
             totals: Vec::new(),
             neighbours: Vec::new(),
+            packed: Vec::new(),
+            owners: Vec::new(),
+            anchors: Vec::new(),
+            bases: Vec::new(),
+            qks: Vec::new(),
             interact: InteractScratch::default(),
         }
     }
@@ -125,14 +143,83 @@ fn edge_hidden<S: Simd>(block: &FusedBlock, which: usize, fx: S::V, fy: S::V, ou
     }
 }
 
+/// One anchor of a block's packed attention.
+#[derive(Debug, Clone, Copy)]
+struct PackedAnchor {
+    /// Its neighbours' range in the packed list.
+    start: usize,
+    end: usize,
+    position: [f32; 2],
+    /// `(sin, cos)` of its heading.
+    rotation: (f32, f32),
+}
+
+impl PackedAnchor {
+    /// The tiles its neighbours occupy.
+    fn tiles(&self) -> std::ops::Range<usize> {
+        if self.start == self.end {
+            return 0..0;
+        }
+        self.start / TILE..(self.end - 1) / TILE + 1
+    }
+}
+
+impl Scratch {
+    /// Starts a block's packed attention: no anchors yet.
+    pub fn begin_block(&mut self) {
+        self.packed.clear();
+        self.owners.clear();
+        self.anchors.clear();
+        self.bases.clear();
+        self.qks.clear();
+    }
+
+    /// Adds an anchor whose neighbours `self.neighbours` holds, with its query `q` (one row of
+    /// `lin_q`): packs the neighbours, folds the query onto the keys and evaluates the
+    /// anchor's constant of the second layer (the origin MLP and both biases).
+    #[inline(always)]
+    pub fn push_anchor<const FMA: bool>(
+        &mut self,
+        block: &FusedBlock,
+        heads: usize,
+        anchor: Anchor,
+        origin: [f32; 2],
+        q: &[f32],
+    ) {
+        let owner = self.anchors.len() as u32;
+        let start = self.packed.len();
+        self.packed.extend_from_slice(&self.neighbours);
+        self.owners.resize(self.packed.len(), owner);
+        let rotation = anchor.heading.sin_cos();
+        let a = anchor.position;
+        self.anchors.push(PackedAnchor {
+            start,
+            end: self.packed.len(),
+            position: a,
+            rotation,
+        });
+        let mut base = [0.0f32; W];
+        let ao = rotate([origin[0] - a[0], origin[1] - a[1]], rotation.0, rotation.1);
+        block.origin_mlp.apply::<FMA>(&ao, &mut base);
+        for (b, e) in base.iter_mut().zip(&block.edge_bias) {
+            *b += e;
+        }
+        self.bases.extend_from_slice(&base);
+        let first = self.qks.len();
+        self.qks.resize(first + heads * W, 0.0);
+        fold_query(block, q, heads, &mut self.qks[first..]);
+    }
+}
+
 /// The inputs of one tile: the two first layers (with their norms) and the one-hot categories,
-/// into `features` `[EDGE_INPUTS][TILE]`.
+/// into `features` `[EDGE_INPUTS][TILE]`; slot `r` holds neighbour `tile[r]` of anchor
+/// `owners[r]`, in that anchor's frame.
 #[inline(always)]
 fn tile_inputs<S: Simd>(
     block: &FusedBlock,
     tile: &[u32],
-    anchor: [f32; 2],
-    (sin, cos): (f32, f32),
+    owners: &[u32],
+    anchors: &[PackedAnchor],
     lanes: &LanePoints,
     features: &mut [f32],
 ) {
@@ -143,7 +230,11 @@ fn tile_inputs<S: Simd>(
         [0.0f32; TILE],
     );
     features[2 * W * TILE..].fill(0.0);
-    for (r, &j) in tile.iter().enumerate() {
+    for (r, (&j, &owner)) in tile.iter().zip(owners).enumerate() {
+        let Some(an) = anchors.get(owner as usize) else {
+            continue;
+        };
+        let (anchor, (sin, cos)) = (an.position, an.rotation);
         let j = j as usize;
         let p = lanes.positions[j];
         let v = rotate(lanes.vectors[j], sin, cos);
@@ -170,83 +261,86 @@ fn fill_columns<S: Simd>(tile: &mut [f32], values: &[f32]) {
     }
 }
 
-/// Pass 1 over the anchor's `tiles`: embeddings into `embeddings`, per-head scores into `scores`
-/// (padding slots get -inf, so they weigh nothing). Stage by stage over all tiles, so the tile
-/// products can serve several tiles per weight read.
-#[allow(clippy::too_many_arguments)]
+/// A `[64][TILE]` tile's slot `r` set to the 64-wide row `bases[owners[r]]` (padding slots keep
+/// the last owner's, so they stay finite).
 #[inline(always)]
-fn encode_tiles<S: Simd, const OB: usize>(
-    block: &FusedBlock,
-    neighbours: &[u32],
-    anchor: [f32; 2],
-    rotation: (f32, f32),
-    base: &[f32; W],
-    lanes: &LanePoints,
-    qk: &[f32],
-    features: &mut [f32],
-    z: &mut [f32],
-    embeddings: &mut [f32],
-    scores: &mut [f32],
-) {
-    let tiles = neighbours.len().div_ceil(TILE);
-    let heads = qk.len() / W;
-    for ((tile, f), zt) in neighbours
-        .chunks(TILE)
-        .zip(features.chunks_exact_mut(EDGE_INPUTS * TILE))
-        .zip(z.chunks_exact_mut(W * TILE))
-    {
-        tile_inputs::<S>(block, tile, anchor, rotation, lanes, f);
-        fill_columns::<S>(zt, base);
+fn fill_slots<S: Simd>(tile: &mut [f32], owners: &[u32], bases: &[f32]) {
+    let first = owners.first().copied().unwrap_or(0) as usize;
+    if owners.iter().all(|&o| o as usize == first) {
+        fill_columns::<S>(tile, &bases[first * W..(first + 1) * W]);
+        return;
     }
-    product_all::<S, OB>(&block.edge_second, features, z, tiles);
-    for (zt, e) in z
-        .chunks_exact_mut(W * TILE)
-        .zip(embeddings.chunks_exact_mut(W * TILE))
-        .take(tiles)
-    {
-        layer_norm::<S, true>(zt, &block.aggr_norm_in.weight, &block.aggr_norm_in.bias);
-        fill_columns::<S>(e, &block.aggr_bias);
+    let cols = columns_mut(tile);
+    for r in 0..TILE {
+        let owner = owners.get(r).or(owners.last()).copied().unwrap_or(0) as usize;
+        for (col, &b) in cols.iter_mut().zip(&bases[owner * W..(owner + 1) * W]) {
+            col[r] = b;
+        }
     }
-    product_all::<S, OB>(&block.aggr, z, embeddings, tiles);
+}
 
-    for ((t, e), out) in embeddings
-        .chunks_exact_mut(W * TILE)
-        .enumerate()
-        .zip(scores.chunks_exact_mut(heads * TILE))
-        .take(tiles)
-    {
-        let stats = layer_norm_stats::<S>(e);
-        let mut padding = [0.0f32; TILE];
-        padding[(neighbours.len() - t * TILE).min(TILE)..].fill(f32::NEG_INFINITY);
-        let padding = S::load(&padding);
-        let (cols, out) = (columns_mut(e), columns_mut(out));
-        let mut first = 0;
-        while first + 8 <= heads {
-            tile_scores::<S, 8>(
-                cols,
-                &block.aggr_norm_out,
-                stats,
-                first == 0,
-                qk,
-                first,
-                padding,
-                out,
-            );
-            first += 8;
-        }
-        while first < heads {
-            tile_scores::<S, 1>(
-                cols,
-                &block.aggr_norm_out,
-                stats,
-                first == 0,
-                qk,
-                first,
-                padding,
-                out,
-            );
-            first += 1;
-        }
+/// The scores of one anchor over tile `t`: `padding` -inf on the slots that are not its own.
+#[inline(always)]
+fn anchor_tile_scores<S: Simd, const OB: usize>(
+    block: &FusedBlock,
+    an: &PackedAnchor,
+    t: usize,
+    qk: &[f32],
+    normalise: bool,
+    e: &mut [f32],
+    out: &mut [f32],
+) {
+    let heads = qk.len() / W;
+    let stats = layer_norm_stats::<S>(e);
+    let mut padding = [f32::NEG_INFINITY; TILE];
+    let (lo, hi) = (an.start.max(t * TILE), an.end.min((t + 1) * TILE));
+    padding[lo - t * TILE..hi - t * TILE].fill(0.0);
+    let padding = S::load(&padding);
+    let (cols, out) = (columns_mut(e), columns_mut(out));
+    let mut first = 0;
+    // Eight heads' sums at once fill 8 of AVX-512's 32 registers; with 16 registers (AVX2,
+    // where a vector is two) four at a time, or the sums would spill.
+    while OB >= 16 && first + 8 <= heads {
+        let n = normalise && first == 0;
+        tile_scores::<S, 8>(
+            cols,
+            &block.aggr_norm_out,
+            stats,
+            n,
+            qk,
+            first,
+            padding,
+            out,
+        );
+        first += 8;
+    }
+    while first + 4 <= heads {
+        let n = normalise && first == 0;
+        tile_scores::<S, 4>(
+            cols,
+            &block.aggr_norm_out,
+            stats,
+            n,
+            qk,
+            first,
+            padding,
+            out,
+        );
+        first += 4;
+    }
+    while first < heads {
+        let n = normalise && first == 0;
+        tile_scores::<S, 1>(
+            cols,
+            &block.aggr_norm_out,
+            stats,
+            n,
+            qk,
+            first,
+            padding,
+            out,
+        );
+        first += 1;
     }
 }
 
@@ -315,18 +409,41 @@ fn weighted_sums<S: Simd, const HN: usize>(
     }
 }
 
-/// The attention output `m` of one anchor over `scratch.neighbours`; zeros when there are none.
-#[allow(clippy::too_many_arguments)]
+/// `weighted_sums` for four heads, one feature at a time: four accumulators (eight AVX2
+/// registers) and the four sums of a feature in one shuffle tree (`Simd::reduce_add4`).
 #[inline(always)]
-pub fn attend<const FMA: bool, S: Simd, const OB: usize>(
+fn weighted_sums4<S: Simd>(
+    embeddings: &[f32],
+    scores: &[f32],
+    tiles: usize,
+    heads: usize,
+    first: usize,
+    sums: &mut [f32],
+) {
+    let (e, p) = (columns(embeddings), columns(scores));
+    for c in 0..W {
+        let mut acc = [S::splat(0.0); 4];
+        for t in 0..tiles {
+            let ec = S::load(&e[t * W + c]);
+            for (h, a) in acc.iter_mut().enumerate() {
+                *a = S::mul_add(S::load(&p[t * heads + first + h]), ec, *a);
+            }
+        }
+        for (h, v) in S::reduce_add4(acc).into_iter().enumerate() {
+            sums[(first + h) * W + c] = v;
+        }
+    }
+}
+
+/// The attention outputs of every anchor pushed since `Scratch::begin_block`, into the rows of
+/// `m` (`[anchors][64]`); zeros for an anchor without neighbours.
+#[inline(always)]
+pub fn attend_block<const FMA: bool, S: Simd, const OB: usize>(
     block: &FusedBlock,
     heads: usize,
-    anchor: Anchor,
-    origin: [f32; 2],
     lanes: &LanePoints,
-    qk: &[f32],
     scratch: &mut Scratch,
-    m: &mut [f32; W],
+    m: &mut [f32],
 ) {
     m.fill(0.0);
     let Scratch {
@@ -336,30 +453,89 @@ pub fn attend<const FMA: bool, S: Simd, const OB: usize>(
         scores,
         sums,
         totals,
-        neighbours,
+        packed,
+        owners,
+        anchors,
+        bases,
+        qks,
         ..
     } = scratch;
-    if neighbours.is_empty() {
+    if packed.is_empty() {
         return;
     }
-    let tiles = neighbours.len().div_ceil(TILE);
+    let tiles = packed.len().div_ceil(TILE);
+    let scored: usize = anchors.iter().map(|a| a.tiles().len()).sum();
     features.resize(tiles * EDGE_INPUTS * TILE, 0.0);
     z.resize(tiles * W * TILE, 0.0);
     embeddings.resize(tiles * W * TILE, 0.0);
-    scores.resize(tiles * heads * TILE, 0.0);
-    let rotation = anchor.heading.sin_cos();
-    let a = anchor.position;
+    scores.resize(scored * heads * TILE, 0.0);
 
-    let mut base = [0.0f32; W];
-    let ao = rotate([origin[0] - a[0], origin[1] - a[1]], rotation.0, rotation.1);
-    block.origin_mlp.apply::<FMA>(&ao, &mut base);
-    for (b, e) in base.iter_mut().zip(&block.edge_bias) {
-        *b += e;
+    // Pass 1, stage by stage over all tiles, so the tile products can serve several tiles per
+    // weight read.
+    for ((tile, own), (f, zt)) in packed.chunks(TILE).zip(owners.chunks(TILE)).zip(
+        features
+            .chunks_exact_mut(EDGE_INPUTS * TILE)
+            .zip(z.chunks_exact_mut(W * TILE)),
+    ) {
+        tile_inputs::<S>(block, tile, own, anchors, lanes, f);
+        fill_slots::<S>(zt, own, bases);
     }
-    encode_tiles::<S, OB>(
-        block, neighbours, a, rotation, &base, lanes, qk, features, z, embeddings, scores,
-    );
+    product_all::<S, OB>(&block.edge_second, features, z, tiles);
+    for (zt, e) in z
+        .chunks_exact_mut(W * TILE)
+        .zip(embeddings.chunks_exact_mut(W * TILE))
+        .take(tiles)
+    {
+        layer_norm::<S, true>(zt, &block.aggr_norm_in.weight, &block.aggr_norm_in.bias);
+        fill_columns::<S>(e, &block.aggr_bias);
+    }
+    product_all::<S, OB>(&block.aggr, z, embeddings, tiles);
 
+    // Scores per anchor over the tiles it touches; a tile's embeddings are normed in place by
+    // the first anchor that scores it.
+    let mut normed_tiles = 0;
+    let mut offset = 0;
+    for (an, qk) in anchors.iter().zip(qks.chunks_exact(heads * W)) {
+        for t in an.tiles() {
+            let e = &mut embeddings[t * W * TILE..(t + 1) * W * TILE];
+            let out = &mut scores[offset * heads * TILE..(offset + 1) * heads * TILE];
+            anchor_tile_scores::<S, OB>(block, an, t, qk, t >= normed_tiles, e, out);
+            normed_tiles = normed_tiles.max(t + 1);
+            offset += 1;
+        }
+    }
+
+    let mut offset = 0;
+    for (a, an) in anchors.iter().enumerate() {
+        let range = an.tiles();
+        let count = range.len();
+        if count == 0 {
+            continue;
+        }
+        let e = &embeddings[range.start * W * TILE..range.end * W * TILE];
+        let p = &mut scores[offset * heads * TILE..(offset + count) * heads * TILE];
+        offset += count;
+        let Ok(ma) = (&mut m[a * W..(a + 1) * W]).try_into() else {
+            continue;
+        };
+        anchor_output::<FMA, S, OB>(block, heads, e, p, count, sums, totals, ma);
+    }
+}
+
+/// One anchor's output from its `tiles` tiles of embeddings `e` and scores `p`: the softmax per
+/// head, the weighted sums, the values.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn anchor_output<const FMA: bool, S: Simd, const OB: usize>(
+    block: &FusedBlock,
+    heads: usize,
+    embeddings: &[f32],
+    scores: &mut [f32],
+    tiles: usize,
+    sums: &mut Vec<f32>,
+    totals: &mut Vec<f32>,
+    m: &mut [f32; W],
+) {
     // Softmax numerators and denominators per head, over every tile.
     totals.resize(heads, 0.0);
     let cols = columns_mut(scores);
@@ -381,22 +557,33 @@ pub fn attend<const FMA: bool, S: Simd, const OB: usize>(
 
     sums.resize(heads * W, 0.0);
     let mut first = 0;
-    while first + 8 <= heads {
+    while OB >= 16 && first + 8 <= heads {
         weighted_sums::<S, 8>(embeddings, scores, tiles, heads, first, sums);
         first += 8;
+    }
+    while OB < 16 && first + 4 <= heads {
+        weighted_sums4::<S>(embeddings, scores, tiles, heads, first, sums);
+        first += 4;
     }
     while first < heads {
         weighted_sums::<S, 1>(embeddings, scores, tiles, heads, first, sums);
         first += 1;
     }
 
-    // m = V_h (sum_j a_j n_j) + c_h per head.
+    // m = V_h (sum_j a_j n_j) / total_h + c_h per head, from the input-major values: each input
+    // feature's row of a head's outputs is contiguous, so the product needs no horizontal sums.
     let dh = W / heads;
     for h in 0..heads {
+        let md = &mut m[h * dh..(h + 1) * dh];
+        for (c, &sc) in sums[h * W..(h + 1) * W].iter().enumerate() {
+            let vc = &block.value_t[c * W + h * dh..c * W + (h + 1) * dh];
+            for (o, &v) in md.iter_mut().zip(vc) {
+                *o = madd::<FMA>(sc, v, *o);
+            }
+        }
         let inv = 1.0 / totals[h];
-        for d in h * dh..(h + 1) * dh {
-            let vd = &block.value.weight[d * W..(d + 1) * W];
-            m[d] = block.value.bias[d] + inv * dot_row::<FMA>(vd, &sums[h * W..(h + 1) * W]);
+        for (o, &b) in md.iter_mut().zip(&block.value.bias[h * dh..(h + 1) * dh]) {
+            *o = b + inv * *o;
         }
     }
 }

@@ -9,7 +9,7 @@
 //!
 //! `t*` comes from the shared `geometry::pair_geometry`, so it is decided as on every path.
 
-use super::kernels::{W, dot_row, layer_norm_row, relu};
+use super::kernels::{W, dot_row, layer_norm_row, madd, relu};
 use super::weights::Dense;
 use crate::geometry::PairGeometry;
 use crate::model::{InteractionBlock, LayerNorm, Linear, PAIR_FEATURES};
@@ -29,6 +29,8 @@ pub struct FusedInteraction {
     /// weighted sums.
     pub key: Linear,
     pub value: Linear,
+    /// The value weights input-major, `[64][64]`.
+    pub value_t: Vec<f32>,
     pub lin_ih: Dense,
     pub lin_hh: Dense,
     /// `out_proj` (its bias zero).
@@ -47,6 +49,7 @@ impl FusedInteraction {
             lin_q: Dense::new(&b.lin_q),
             key: b.lin_k.clone(),
             value: b.lin_v.clone(),
+            value_t: Dense::new(&b.lin_v).wt,
             lin_ih: Dense::new(&b.lin_ih),
             lin_hh: Dense::new(&b.lin_hh),
             out_proj: Dense::new(&b.out_proj),
@@ -199,8 +202,14 @@ pub fn interact<const FMA: bool, const OB: usize>(
             for v in mean.iter_mut() {
                 *v *= scale;
             }
-            for c in head * dh..(head + 1) * dh {
-                m[a * W + c] = block.value.bias[c] + dot_row::<FMA>(block.value.row(c), &mean);
+            // The head's outputs from the input-major values: no horizontal sums.
+            let md = &mut m[a * W + head * dh..a * W + (head + 1) * dh];
+            md.copy_from_slice(&block.value.bias[head * dh..(head + 1) * dh]);
+            for (c, &mc) in mean.iter().enumerate() {
+                let vc = &block.value_t[c * W + head * dh..c * W + (head + 1) * dh];
+                for (o, &v) in md.iter_mut().zip(vc) {
+                    *o = madd::<FMA>(mc, v, *o);
+                }
             }
         }
     }

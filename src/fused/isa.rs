@@ -101,7 +101,9 @@ macro_rules! entry_points {
 }
 
 // The last argument is how many output columns a tile product keeps in registers: 16 columns of
-// 16 elements fill 16 of AVX-512's 32 registers; AVX2 and SSE need 2 and 4 registers per column.
+// 16 elements fill 16 of AVX-512's 32 registers. AVX2 needs 2 registers per column and has 16:
+// 4 columns (8 accumulators, 2 for the tile's inputs, 1 for the weight) - at 8 the accumulators
+// alone took all 16 and the compiler spilled them to the stack on every input.
 entry_points!(
     start_avx512,
     iterate_avx512,
@@ -110,7 +112,7 @@ entry_points!(
     Avx512,
     16
 );
-entry_points!(start_avx2, iterate_avx2, joint_avx2, "avx2,fma", Avx2, 8);
+entry_points!(start_avx2, iterate_avx2, joint_avx2, "avx2,fma", Avx2, 4);
 
 /// Step 0 of scene `s` with the given instruction set.
 pub fn start_scene(

@@ -11,37 +11,37 @@ use crate::model::LAYER_NORM_EPS;
 pub const W: usize = 64;
 
 #[inline(always)]
-fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+pub fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
     if FMA { a.mul_add(b, c) } else { a * b + c }
 }
 
-/// `y = b + x · Wt` for one vector, `Wt` input-major `[x.len()][y.len()]`. Outputs are taken 64 at
-/// a time into local accumulators the compiler keeps in registers, and consecutive inputs go to
-/// four independent partial sums: one chain of dependent multiply-adds per output would leave
-/// the FMA units waiting on their latency.
+/// Output columns `matvec` accumulates at once: four partial sums of 16 are eight AVX2
+/// registers (64 would be 32 and spill).
+const MATVEC_BLOCK: usize = 16;
+
+/// `y = b + x · Wt` for one vector, `Wt` input-major `[x.len()][y.len()]`. Outputs are taken
+/// `MATVEC_BLOCK` at a time into local accumulators the compiler keeps in registers, and
+/// consecutive inputs go to four independent partial sums: one chain of dependent multiply-adds
+/// per output would leave the FMA units waiting on their latency.
 #[inline(always)]
 pub fn matvec<const FMA: bool>(wt: &[f32], bias: &[f32], x: &[f32], y: &mut [f32]) {
+    const B: usize = MATVEC_BLOCK;
     let out = y.len();
-    let row = |k: usize, first: usize| -> &[f32; W] {
-        wt[k * out + first..k * out + first + W]
-            .try_into()
-            .unwrap_or(&[0.0; W])
-    };
     let mut first = 0;
-    while first + W <= out {
-        let mut a0 = [0.0f32; W];
-        a0.copy_from_slice(&bias[first..first + W]);
-        let (mut a1, mut a2, mut a3) = ([0.0f32; W], [0.0f32; W], [0.0f32; W]);
+    while first + B <= out {
+        let row = |k: usize| -> &[f32; B] {
+            wt[k * out + first..k * out + first + B]
+                .try_into()
+                .unwrap_or(&[0.0; B])
+        };
+        let mut a0 = [0.0f32; B];
+        a0.copy_from_slice(&bias[first..first + B]);
+        let (mut a1, mut a2, mut a3) = ([0.0f32; B], [0.0f32; B], [0.0f32; B]);
         let mut k = 0;
         while k + 4 <= x.len() {
-            let (r0, r1, r2, r3) = (
-                row(k, first),
-                row(k + 1, first),
-                row(k + 2, first),
-                row(k + 3, first),
-            );
+            let (r0, r1, r2, r3) = (row(k), row(k + 1), row(k + 2), row(k + 3));
             let (x0, x1, x2, x3) = (x[k], x[k + 1], x[k + 2], x[k + 3]);
-            for j in 0..W {
+            for j in 0..B {
                 a0[j] = madd::<FMA>(x0, r0[j], a0[j]);
                 a1[j] = madd::<FMA>(x1, r1[j], a1[j]);
                 a2[j] = madd::<FMA>(x2, r2[j], a2[j]);
@@ -50,16 +50,16 @@ pub fn matvec<const FMA: bool>(wt: &[f32], bias: &[f32], x: &[f32], y: &mut [f32
             k += 4;
         }
         while k < x.len() {
-            let r = row(k, first);
-            for j in 0..W {
+            let r = row(k);
+            for j in 0..B {
                 a0[j] = madd::<FMA>(x[k], r[j], a0[j]);
             }
             k += 1;
         }
-        for j in 0..W {
+        for j in 0..B {
             y[first + j] = (a0[j] + a1[j]) + (a2[j] + a3[j]);
         }
-        first += W;
+        first += B;
     }
     if first < out {
         let tail = &mut y[first..];
@@ -74,11 +74,27 @@ pub fn matvec<const FMA: bool>(wt: &[f32], bias: &[f32], x: &[f32], y: &mut [f32
 }
 
 /// `y[r] = b + x[r] · Wt` for every row of row-major `x` `[rows][in]` into `y` `[rows][out]`.
-/// Rows go three at a time, so each weight row read from cache serves three products; six at a
-/// time where the instruction set has 32 vector registers (`OB` >= 16, as for the tile
-/// products), 24 accumulators of 16 elements.
+/// Rows go six at a time, so each weight row read from cache serves six products: where the
+/// instruction set has 32 vector registers (`OB` >= 16, as for the tile products) 64 output
+/// columns at once (24 accumulators of 16 elements), with 16 registers (AVX2) 16 columns (12
+/// accumulators of 8). Every output's sum runs over the inputs in order either way.
 #[inline(always)]
 pub fn matmul<const FMA: bool, const OB: usize>(
+    wt: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    y: &mut [f32],
+) {
+    if OB >= 16 {
+        matmul_blocked::<FMA, W>(wt, bias, x, y);
+    } else {
+        matmul_blocked::<FMA, 16>(wt, bias, x, y);
+    }
+}
+
+/// `matmul` with `OW` output columns per block.
+#[inline(always)]
+fn matmul_blocked<const FMA: bool, const OW: usize>(
     wt: &[f32],
     bias: &[f32],
     x: &[f32],
@@ -87,8 +103,8 @@ pub fn matmul<const FMA: bool, const OB: usize>(
     let (inputs, outputs) = (wt.len() / bias.len().max(1), bias.len());
     let rows = if inputs == 0 { 0 } else { x.len() / inputs };
     let mut r = 0;
-    while OB >= 16 && r + 6 <= rows {
-        rows_block::<FMA, 6>(
+    while r + 6 <= rows {
+        rows_block::<FMA, 6, OW>(
             wt,
             bias,
             &x[r * inputs..],
@@ -101,17 +117,17 @@ pub fn matmul<const FMA: bool, const OB: usize>(
     while r < rows {
         let (xr, yr) = (&x[r * inputs..], &mut y[r * outputs..]);
         match rows - r {
-            1 => rows_block::<FMA, 1>(wt, bias, xr, inputs, yr, outputs),
-            2 => rows_block::<FMA, 2>(wt, bias, xr, inputs, yr, outputs),
-            _ => rows_block::<FMA, 3>(wt, bias, xr, inputs, yr, outputs),
+            1 => rows_block::<FMA, 1, OW>(wt, bias, xr, inputs, yr, outputs),
+            2 => rows_block::<FMA, 2, OW>(wt, bias, xr, inputs, yr, outputs),
+            _ => rows_block::<FMA, 3, OW>(wt, bias, xr, inputs, yr, outputs),
         }
         r += (rows - r).min(3);
     }
 }
 
-/// `R` rows of `matmul`.
+/// `R` rows of `matmul`, `OW` output columns at a time.
 #[inline(always)]
-fn rows_block<const FMA: bool, const R: usize>(
+fn rows_block<const FMA: bool, const R: usize, const OW: usize>(
     wt: &[f32],
     bias: &[f32],
     x: &[f32],
@@ -120,26 +136,26 @@ fn rows_block<const FMA: bool, const R: usize>(
     outputs: usize,
 ) {
     let mut first = 0;
-    while first + W <= outputs {
-        let mut acc = [[0.0f32; W]; R];
+    while first + OW <= outputs {
+        let mut acc = [[0.0f32; OW]; R];
         for a in acc.iter_mut() {
-            a.copy_from_slice(&bias[first..first + W]);
+            a.copy_from_slice(&bias[first..first + OW]);
         }
         for k in 0..inputs {
-            let row: &[f32; W] = wt[k * outputs + first..k * outputs + first + W]
+            let row: &[f32; OW] = wt[k * outputs + first..k * outputs + first + OW]
                 .try_into()
-                .unwrap_or(&[0.0; W]);
+                .unwrap_or(&[0.0; OW]);
             for (i, a) in acc.iter_mut().enumerate() {
                 let xk = x[i * inputs + k];
-                for j in 0..W {
+                for j in 0..OW {
                     a[j] = madd::<FMA>(xk, row[j], a[j]);
                 }
             }
         }
         for (i, a) in acc.iter().enumerate() {
-            y[i * outputs + first..i * outputs + first + W].copy_from_slice(a);
+            y[i * outputs + first..i * outputs + first + OW].copy_from_slice(a);
         }
-        first += W;
+        first += OW;
     }
     if first < outputs {
         for i in 0..R {

@@ -2,7 +2,7 @@
 //! `cpu::joint`): step 0 and one iteration, with the same anchors, radii and retrieval as the
 //! reference; with joint weights, one iteration of a scene's agents together.
 
-use super::anchor::{Scratch, attend, fold_query};
+use super::anchor::{Scratch, attend_block};
 use super::interact::{interact, pair_feature};
 use super::kernels::{W, layer_norm_row, relu};
 use super::simd::Simd;
@@ -182,14 +182,17 @@ pub fn iterate_joint<const FMA: bool, S: Simd, const OB: usize>(
     iteration: usize,
     scratch: &mut Scratch,
 ) -> Vec<Vec<f32>> {
+    // Loops, not closures, around the per-agent steps: a closure would not inherit the entry
+    // point's instruction set (its multiply-adds would become calls to `fmaf`).
     let agents = batch.agent_range(scene);
     if states.len() == 1 || fw.interaction.len() < config.segments {
-        return agents
-            .zip(states.iter_mut())
-            .map(|(a, state)| {
-                iterate::<FMA, S, OB>(fw, config, batch, index, a, state, iteration, scratch)
-            })
-            .collect();
+        let mut scores = Vec::with_capacity(states.len());
+        for (a, state) in agents.zip(states.iter_mut()) {
+            scores.push(iterate::<FMA, S, OB>(
+                fw, config, batch, index, a, state, iteration, scratch,
+            ));
+        }
+        return scores;
     }
     let mut passes: Vec<AgentPass> = agents
         .clone()
@@ -232,11 +235,11 @@ pub fn iterate_joint<const FMA: bool, S: Simd, const OB: usize>(
             pass.segment_block::<FMA, S, OB>(fw, config, batch, index, state, segment, scratch);
         }
     }
-    passes
-        .into_iter()
-        .zip(states.iter_mut())
-        .map(|(pass, state)| pass.finish::<FMA, OB>(fw, state))
-        .collect()
+    let mut scores = Vec::with_capacity(states.len());
+    for (pass, state) in passes.into_iter().zip(states.iter_mut()) {
+        scores.push(pass.finish::<FMA, OB>(fw, state));
+    }
+    scores
 }
 
 /// One agent's iteration in pieces (`iterate` runs them in order; `iterate_joint` puts the
@@ -249,7 +252,6 @@ struct AgentPass {
     scene_trajs: Vec<Vec<[f32; 2]>>,
     radii: Vec<f32>,
     rows: Rows,
-    qk: Vec<f32>,
     /// `[K, T, 2]` offsets, added to the trajectories at the end.
     offsets: Vec<f32>,
 }
@@ -280,7 +282,6 @@ impl AgentPass {
                 .map(|y| config.radius(iteration, path_length(y)))
                 .collect(),
             rows: Rows::new(k, config.steps_per_segment()),
-            qk: vec![0.0f32; config.num_heads * W],
             offsets: vec![0.0f32; k * t * 2],
         }
     }
@@ -311,10 +312,11 @@ impl AgentPass {
         let lane_positions = &batch.lanes.positions[lanes.clone()];
         let origin = batch.agent_origin[s];
         let block = &fw.blocks[segment];
-        let (rows, qk) = (&mut self.rows, &mut self.qk);
+        let rows = &mut self.rows;
         let x = &mut state.x;
         norm_rows(x, &mut rows.xn, &block.norm1);
         block.lin_q.apply_rows::<FMA, OB>(&rows.xn, &mut rows.q);
+        scratch.begin_block();
         for mode in 0..k {
             let anchor = anchor(&self.scene_trajs[mode], config, segment);
             index.neighbours_into(
@@ -325,13 +327,10 @@ impl AgentPass {
                 &mut scratch.neighbours,
             );
             state.edges[(iteration * n + segment) * k + mode] = scratch.neighbours.len() as i32;
-            fold_query(block, &rows.q[mode * W..(mode + 1) * W], heads, qk);
-            let m: &mut [f32; W] = match (&mut rows.m[mode * W..(mode + 1) * W]).try_into() {
-                Ok(m) => m,
-                Err(_) => continue,
-            };
-            attend::<FMA, S, OB>(block, heads, anchor, origin, &batch.lanes, qk, scratch, m);
+            let q = &rows.q[mode * W..(mode + 1) * W];
+            scratch.push_anchor::<FMA>(block, heads, anchor, origin, q);
         }
+        attend_block::<FMA, S, OB>(block, heads, &batch.lanes, scratch, &mut rows.m);
 
         // Gated update, output projection, feed-forward.
         block

@@ -32,6 +32,18 @@ pub trait Simd: Copy {
     fn pow2(n: Self::V) -> Self::V;
     fn reduce_add(a: Self::V) -> f32;
     fn reduce_max(a: Self::V) -> f32;
+    /// `[reduce_add(v[0]), .., reduce_add(v[3])]`, the four sums in one shuffle tree where the
+    /// instruction set has one (the order of the additions is the instruction set's).
+    #[inline(always)]
+    fn reduce_add4(v: [Self::V; 4]) -> [f32; 4] {
+        let [a, b, c, d] = v;
+        [
+            Self::reduce_add(a),
+            Self::reduce_add(b),
+            Self::reduce_add(c),
+            Self::reduce_add(d),
+        ]
+    }
 }
 
 /// Plain arrays: correct on every target, vectorised as well as the compiler manages.
@@ -288,15 +300,44 @@ mod x86 {
         }
         #[inline(always)]
         fn reduce_add(a: Pair) -> f32 {
-            let mut elements = [0.0f32; SIMD_WIDTH];
-            Self::store(a, &mut elements);
-            elements.iter().sum()
+            // 16 -> 8 -> 4 -> 2 -> 1 lanes by shuffles: no trip through memory.
+            unsafe {
+                let v = _mm256_add_ps(a.0, a.1);
+                let v = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+                let v = _mm_add_ps(v, _mm_movehl_ps(v, v));
+                _mm_cvtss_f32(_mm_add_ss(v, _mm_movehdup_ps(v)))
+            }
         }
         #[inline(always)]
         fn reduce_max(a: Pair) -> f32 {
-            let mut elements = [0.0f32; SIMD_WIDTH];
-            Self::store(a, &mut elements);
-            elements.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+            unsafe {
+                let v = _mm256_max_ps(a.0, a.1);
+                let v = _mm_max_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+                let v = _mm_max_ps(v, _mm_movehl_ps(v, v));
+                _mm_cvtss_f32(_mm_max_ss(v, _mm_movehdup_ps(v)))
+            }
+        }
+        #[inline(always)]
+        fn reduce_add4(v: [Pair; 4]) -> [f32; 4] {
+            // Each pair folded to 8 lanes, then horizontal adds pairwise: lanes 0..4 of the
+            // last hold the low halves' sums of v[0..4], lanes 4..8 the high halves'.
+            unsafe {
+                // No closures here: they would not inherit the entry point's instruction set.
+                let [a, b, c, d] = [
+                    _mm256_add_ps(v[0].0, v[0].1),
+                    _mm256_add_ps(v[1].0, v[1].1),
+                    _mm256_add_ps(v[2].0, v[2].1),
+                    _mm256_add_ps(v[3].0, v[3].1),
+                ];
+                let abcd = _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));
+                let sums = _mm_add_ps(
+                    _mm256_castps256_ps128(abcd),
+                    _mm256_extractf128_ps::<1>(abcd),
+                );
+                let mut out = [0.0f32; 4];
+                _mm_storeu_ps(out.as_mut_ptr(), sums);
+                out
+            }
         }
     }
 }

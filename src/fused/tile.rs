@@ -192,25 +192,29 @@ pub fn exp<S: Simd>(x: S::V) -> S::V {
     S::mul(e, S::pow2(n))
 }
 
-/// `ELU(x) + 1 + min_scale` of every element, in place, as `max(x, 0) + exp(min(x, 0)) +
-/// min_scale` (the `+ 1` cancels the ELU's `- 1`), `TILE` elements at a time.
+/// `ELU(x) + 1 + min_scale` of one vector, as `max(x, 0) + exp(min(x, 0)) + min_scale` (the
+/// `+ 1` cancels the ELU's `- 1`).
+#[inline(always)]
+fn elu_scale<S: Simd>(v: S::V, min_scale: f32) -> S::V {
+    let zero = S::splat(0.0);
+    S::add(
+        S::add(S::max(v, zero), exp::<S>(S::min(v, zero))),
+        S::splat(min_scale),
+    )
+}
+
+/// `ELU(x) + 1 + min_scale` of every element, in place, `TILE` elements at a time. (A function,
+/// not a closure: a closure would not inherit the entry point's instruction set.)
 #[inline(always)]
 pub fn elu_scales<S: Simd>(x: &mut [f32], min_scale: f32) {
-    let (zero, min_scale) = (S::splat(0.0), S::splat(min_scale));
-    let scale = |v: S::V| {
-        S::add(
-            S::add(S::max(v, zero), exp::<S>(S::min(v, zero))),
-            min_scale,
-        )
-    };
     let (chunks, rest) = x.as_chunks_mut::<TILE>();
     for chunk in chunks {
-        S::store(scale(S::load(chunk)), chunk);
+        S::store(elu_scale::<S>(S::load(chunk), min_scale), chunk);
     }
     if !rest.is_empty() {
         let mut last = [0.0f32; TILE];
         last[..rest.len()].copy_from_slice(rest);
-        S::store(scale(S::load(&last)), &mut last);
+        S::store(elu_scale::<S>(S::load(&last), min_scale), &mut last);
         rest.copy_from_slice(&last[..rest.len()]);
     }
 }

@@ -165,6 +165,8 @@ pub struct FusedBlock {
     /// weighted neighbour sum instead of applying them per neighbour.
     pub key: Linear,
     pub value: Linear,
+    /// The value weights input-major, `[64][64]`, for the per-head product with the sums.
+    pub value_t: Vec<f32>,
     pub lin_self: Dense,
     pub lin_ih: Dense,
     pub lin_hh: Dense,
@@ -217,6 +219,7 @@ impl FusedBlock {
             lin_q: Dense::new(&b.lin_q),
             key: b.lin_k.clone(),
             value: b.lin_v.clone(),
+            value_t: Dense::new(&b.lin_v).wt,
             lin_self: Dense::new(&b.lin_self),
             lin_ih: Dense::new(&b.lin_ih),
             lin_hh: Dense::new(&b.lin_hh),
