@@ -12,7 +12,7 @@ use crate::fused::FusedCpuBackend;
 use crate::gpu::{AdapterRequirement, GpuBackend, adapter};
 use crate::model::{ModelConfig, Weights};
 use crate::scene::{RefineOutput, SceneBatch};
-use crate::schedule::{Backend, Policy, refine};
+use crate::schedule::{Backend, Policy, PoolStats, Pooling, refine, refine_pooled};
 
 /// Which compute path refines. Every path computes the official model; they differ in speed
 /// and in where they run. The joint model (docs/joint.md) runs on `Cpu` and `Reference` (and
@@ -233,17 +233,46 @@ impl Engine {
     /// Refines every agent of `batch` under `policy`. A batch that breaks the schema (or does
     /// not fit the weights) is an [`Error::Tensor`] naming the tensor; nothing is computed.
     pub fn refine(&mut self, batch: &SceneBatch, policy: &Policy) -> Result<RefineOutput> {
+        self.check_backend()?;
+        let (backend, config) = (self.backend.as_mut(), &self.weights.config);
+        match &self.pool {
+            None => refine(backend, config, batch, policy),
+            Some(pool) => pool.install(|| refine(backend, config, batch, policy)),
+        }
+    }
+}
+
+impl Engine {
+    /// Refines the consecutive scene batches `groups` yields (the groups of one stream) with
+    /// continuous batching (docs/scheduling.md, "Continuous batching"): groups are started as
+    /// the running ones stop agents, so that each step runs about `pooling.width` agents, each
+    /// group at its own iteration; `sink` gets each group's output in stream order. Every output
+    /// is what `refine` gives the group (a budget is shared within each group).
+    pub fn refine_pooled(
+        &mut self,
+        groups: &mut (dyn Iterator<Item = Result<SceneBatch>> + Send),
+        pooling: Pooling,
+        policy: &Policy,
+        sink: &mut (dyn FnMut(&SceneBatch, RefineOutput) -> Result<()> + Send),
+    ) -> Result<PoolStats> {
+        self.check_backend()?;
+        let (backend, config) = (self.backend.as_mut(), &self.weights.config);
+        let mut run = || refine_pooled(backend, config, policy, pooling, groups, sink);
+        match &self.pool {
+            None => run(),
+            Some(pool) => pool.install(run),
+        }
+    }
+
+    /// Refuses joint weights on a backend that computes the official model only.
+    fn check_backend(&self) -> Result<()> {
         if self.weights.is_joint() && !self.backend.joint() {
             return Err(Error::Device(format!(
                 "{} computes the official model only, but the weights are joint (docs/joint.md)",
                 self.backend.describe()
             )));
         }
-        let (backend, config) = (self.backend.as_mut(), &self.weights.config);
-        match &self.pool {
-            None => refine(backend, config, batch, policy),
-            Some(pool) => pool.install(|| refine(backend, config, batch, policy)),
-        }
+        Ok(())
     }
 }
 

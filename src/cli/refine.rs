@@ -11,10 +11,11 @@ use clap::Args;
 use smartrefine::engine::Engine;
 use smartrefine::model::ModelConfig;
 use smartrefine::model::Weights;
+use smartrefine::scene::RefineOutput;
 use smartrefine::scene::{
     DEFAULT_CHUNK, OutputWriter, SceneFile, ShardEntry, ShardIndex, output_in, scene_inputs,
 };
-use smartrefine::schedule::Policy;
+use smartrefine::schedule::{Policy, Pooling};
 use smartrefine::{Error, Result};
 
 use super::{EngineArgs, PolicyArgs, progress};
@@ -36,12 +37,30 @@ pub struct RefineArgs {
     /// with --budget each chunk is a batch the budget is shared in.
     #[arg(long, default_value_t = DEFAULT_CHUNK as u64, value_parser = clap::value_parser!(u64).range(1..))]
     chunk: u64,
+    /// Continuous batching: each iteration runs about this many agents, the next scenes of the
+    /// file started beside the running ones as they stop (docs/scheduling.md, "Continuous
+    /// batching"); 0: chunk by chunk. The output does not depend on it. Paths that cannot
+    /// (the GPU) run chunk by chunk.
+    #[arg(long, default_value_t = DEFAULT_POOL_WIDTH as u64)]
+    pool: u64,
     /// Say which device ran and how the scenes were scheduled.
     #[arg(short, long)]
     verbose: bool,
 }
 
 /// What refining some files did.
+/// `--pool`'s default: the agents one pooled step aims at.
+const DEFAULT_POOL_WIDTH: usize = 256;
+
+/// Scenes a group holds without a budget: an eighth of the width (at most `--chunk`), so that
+/// a step overshoots the width by little; with a budget a group is a chunk, the budget's batch.
+fn group_scenes(policy: &Policy, chunk: usize, width: usize) -> usize {
+    match (policy.budget, width) {
+        (Some(_), _) | (None, 0) => chunk,
+        (None, w) => w.div_ceil(8).clamp(1, chunk),
+    }
+}
+
 #[derive(Default)]
 struct Tally {
     scenes: usize,
@@ -50,6 +69,8 @@ struct Tally {
     skipped: usize,
     allowed: u64,
     refining: Duration,
+    /// Iteration steps (backend calls).
+    steps: u64,
     histogram: Vec<usize>,
 }
 
@@ -84,7 +105,7 @@ pub fn run(args: RefineArgs) -> Result<()> {
         } else {
             args.out.clone()
         };
-        let setup = (&config, &policy, args.chunk as usize);
+        let setup = (&config, &policy, args.chunk as usize, args.pool as usize);
         refine_file(&mut engine, file, &out, setup, &mut tally, &|n| bar.inc(n))?;
         index.shards.push(ShardEntry {
             file: out.file_name().unwrap_or_default().to_string_lossy().into(),
@@ -129,21 +150,31 @@ pub fn run(args: RefineArgs) -> Result<()> {
     );
     if args.verbose {
         eprintln!(
-            "agents by iterations run (0..={}): {:?}",
-            policy.max_iterations, tally.histogram
+            "agents by iterations run (0..={}): {:?}; {} iteration steps ({})",
+            policy.max_iterations,
+            tally.histogram,
+            tally.steps,
+            if args.pool > 0 {
+                format!(
+                    "pooled, about {} agents each where the path pools",
+                    args.pool
+                )
+            } else {
+                "chunk by chunk".into()
+            }
         );
     }
     Ok(())
 }
 
-/// Refines every scene of `file` into `out`, chunk by chunk.
+/// Refines every scene of `file` into `out`, group by group (`group_scenes`), pooled.
 fn refine_file(
     engine: &mut Engine,
     file: &SceneFile,
     out: &Path,
-    (config, policy, chunk): (&ModelConfig, &Policy, usize),
+    (config, policy, chunk, width): (&ModelConfig, &Policy, usize, usize),
     tally: &mut Tally,
-    done: &dyn Fn(u64),
+    done: &(dyn Fn(u64) + Sync),
 ) -> Result<()> {
     let s = file.scenes();
     // One output row per agent.
@@ -155,14 +186,21 @@ fn refine_file(
         config.segments,
         policy.max_iterations,
     )?;
-    for range in file.chunks(chunk) {
-        let batch = file.chunk(range.clone())?;
-        batch
-            .check_model(config)
-            .map_err(|p| p.in_file(file.label()))?;
+    let mut reading = Duration::ZERO;
+    let mut writing = Duration::ZERO;
+    let mut groups = file
+        .chunks(group_scenes(policy, chunk, width))
+        .map(|range| -> Result<_> {
+            let started = Instant::now();
+            let batch = file.chunk(range)?;
+            batch
+                .check_model(config)
+                .map_err(|p| p.in_file(file.label()))?;
+            reading += started.elapsed();
+            Ok(batch)
+        });
+    let mut sink = |batch: &smartrefine::scene::SceneBatch, refined: RefineOutput| -> Result<()> {
         let started = Instant::now();
-        let refined = engine.refine(&batch, policy)?;
-        tally.refining += started.elapsed();
         writer.append(&refined)?;
         tally.iterations += refined
             .iterations
@@ -174,8 +212,19 @@ fn refine_file(
         for &i in &refined.iterations {
             tally.histogram[i as usize] += 1;
         }
-        done(range.len() as u64);
-    }
+        done(batch.scenes() as u64);
+        writing += started.elapsed();
+        Ok(())
+    };
+    let pooling = Pooling {
+        width,
+        record: false,
+    };
+    let started = Instant::now();
+    let stats = engine.refine_pooled(&mut groups, pooling, policy, &mut sink)?;
+    let elapsed = started.elapsed();
+    tally.refining += elapsed.saturating_sub(reading + writing);
+    tally.steps += stats.steps;
     tally.scenes += s;
     tally.agents += file.agents();
     writer.finish()?;

@@ -7,6 +7,7 @@
 pub mod card;
 pub mod counts;
 pub mod kernels;
+mod pooled;
 
 pub use card::{Bound, CARDS, Card, H100_PCIE, H100_SXM, OVERHEADS, Overheads, Predicted};
 pub use counts::RunCounts;

@@ -5,13 +5,9 @@
 //! `AgentReduce`). A budget counts agent-iterations: a round refines the lowest-scored running
 //! scenes whose agents fit its quota, so a batch never spends more than floor(B x A).
 
-use super::backend::Backend;
-use super::driver::keep_proposals_where_not_run;
-use super::policy::Policy;
 use crate::error::{Error, Result};
-use crate::metrics::{probabilities, softmax};
-use crate::model::{MAX_JOINT_AGENTS, ModelConfig};
-use crate::scene::{RefineOutput, SceneBatch, schema};
+use crate::model::MAX_JOINT_AGENTS;
+use crate::scene::{SceneBatch, schema};
 
 /// How the agents' reduced scores of a scene become the scene's one decision score.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -77,101 +73,11 @@ pub fn check_joint_scenes(batch: &SceneBatch) -> Result<()> {
     }
 }
 
-/// One chunk of a joint run (see `driver::refine`): every decision per scene.
-pub(super) fn refine_chunk_joint(
-    backend: &mut dyn Backend,
-    config: &ModelConfig,
-    batch: &SceneBatch,
-    policy: &Policy,
-) -> Result<RefineOutput> {
-    let (a, k, n) = (batch.agents(), batch.modes, policy.max_iterations);
-    let mut out = RefineOutput::new(a, k, batch.steps, config.segments, n);
-    if a == 0 {
-        return Ok(out);
-    }
-    let initial = backend.start(batch, n)?;
-    let prob = probabilities(batch, None);
-    let scenes = batch.scenes();
-    let sizes: Vec<usize> = (0..scenes).map(|s| batch.agent_range(s).len()).collect();
-    let scene_score = |s: usize, agent_score: &dyn Fn(usize) -> f32| {
-        let reduced: Vec<f32> = batch.agent_range(s).map(agent_score).collect();
-        policy.agents.apply(&reduced)
-    };
-    let mut previous = Vec::with_capacity(scenes);
-    let mut active = Vec::new();
-    for s in 0..scenes {
-        for agent in batch.agent_range(s) {
-            let q = &initial[agent * k..(agent + 1) * k];
-            out.scores[agent * (n + 1) * k..][..k].copy_from_slice(q);
-        }
-        let reduced = scene_score(s, &|agent| {
-            let range = agent * k..(agent + 1) * k;
-            policy.reduce.apply(&initial[range.clone()], &prob[range])
-        });
-        previous.push(reduced);
-        if policy.refines(reduced) {
-            active.push(s);
-        }
-    }
-    let mut remaining = policy.total_budget(a);
-    for iteration in 0..n {
-        if let Some(r) = remaining.as_mut() {
-            let quota = policy.round_quota(*r, n - iteration);
-            active = lowest_scored_fitting(&active, &previous, &sizes, quota, *r);
-            *r -= active.iter().map(|&s| sizes[s] as u64).sum::<u64>();
-        }
-        if active.is_empty() {
-            break;
-        }
-        let agents: Vec<u32> = active
-            .iter()
-            .flat_map(|&s| batch.agent_range(s).map(|a| a as u32))
-            .collect();
-        let step = backend.iterate(batch, iteration, &agents)?;
-        if step.scores.len() != agents.len() * k || step.pi.len() != agents.len() * k {
-            return Err(Error::Device(format!(
-                "{} returned {} scores and {} logits for {} active agents of {k} modes",
-                backend.describe(),
-                step.scores.len(),
-                step.pi.len(),
-                agents.len()
-            )));
-        }
-        // Row j of the step is agent `agents[j]`: the active scenes' agents in order.
-        let mut still = Vec::with_capacity(active.len());
-        let mut first_row = 0;
-        for &s in &active {
-            let rows = first_row..first_row + sizes[s];
-            for (j, agent) in rows.clone().zip(batch.agent_range(s)) {
-                let q = &step.scores[j * k..(j + 1) * k];
-                out.scores[(agent * (n + 1) + iteration + 1) * k..][..k].copy_from_slice(q);
-                out.iterations[agent] = iteration as i32 + 1;
-            }
-            let reduced = scene_score(s, &|agent| {
-                let j = rows.start + (agent - batch.agent_range(s).start);
-                let q = &step.scores[j * k..(j + 1) * k];
-                policy
-                    .reduce
-                    .apply(q, &softmax(&step.pi[j * k..(j + 1) * k]))
-            });
-            if policy.continues(previous[s], reduced) {
-                still.push(s);
-            }
-            previous[s] = reduced;
-            first_row = rows.end;
-        }
-        active = still;
-    }
-    backend.finish(batch, &mut out)?;
-    keep_proposals_where_not_run(batch, &mut out);
-    Ok(out)
-}
-
 /// The running scenes (ascending) a round of `quota` agent-iterations refines: in order of
 /// their scores (lowest first; ties: the lower scene), each whose agents still fit the quota;
 /// where none fits, the lowest-scored one that fits the `remaining` budget (so a round refines
 /// a scene whenever the budget pays for one). Ascending.
-fn lowest_scored_fitting(
+pub(super) fn lowest_scored_fitting(
     running: &[usize],
     score: &[f32],
     sizes: &[usize],

@@ -32,8 +32,10 @@ mod driver;
 mod joint;
 mod per_scene;
 mod policy;
+mod pool;
+mod rounds;
 
-pub use backend::{Backend, Iterated};
+pub use backend::{Backend, Iterated, PoolPart};
 pub use driver::refine;
 pub use joint::{AgentReduce, DEFAULT_AGENT_REDUCE, check_joint_scenes};
 pub(crate) use per_scene::scene_output;
@@ -42,3 +44,4 @@ pub use policy::{
     BudgetSplit, DEFAULT_REDUCE, DEFAULT_SPLIT, DEFAULT_STOP, DEFAULT_THRESHOLD, Policy,
     ScoreReduce, StopRule,
 };
+pub use pool::{PoolStats, Pooling, StepRow, refine_pooled};

@@ -4,11 +4,13 @@
 //! unique, so that no agent is dropped or run twice), and every state written into the output at
 //! the end. The paths differ only in how they prepare, start and iterate (`SceneKernel`); the
 //! word "scene" in the names below is the scheduler's row, an agent. With joint weights a scene's
-//! agents iterate together (`SceneKernel::iterate_agents`), in parallel over scenes.
+//! agents iterate together (`SceneKernel::iterate_agents`), in parallel over scenes. For
+//! continuous batching the backend holds several started batches in slots (`Backend::pool_*`)
+//! and runs one parallel step over the agents of all of them, each at its own iteration.
 
 use rayon::prelude::*;
 
-use super::{Backend, Iterated};
+use super::{Backend, Iterated, PoolPart};
 use crate::error::{Error, Result};
 use crate::scene::{RefineOutput, SceneBatch};
 
@@ -102,17 +104,22 @@ impl<S: SceneOutput + Send> SceneStates<S> {
         Ok(Iterated::from_scenes(results))
     }
 
-    /// Runs `step` on the whole scenes whose agents `active` names (checked as `select` checks;
-    /// an active list holding part of a scene is an error), in parallel over scenes with one
-    /// `scratch()` per worker; `step` gets the scene and its agents' states in agent order and
-    /// returns each agent's scores. Returns the scores and logits in `active`'s order.
-    pub fn iterate_scenes<T>(
+    /// The states `active` names (checked as `select` checks) as jobs of whole units: one agent
+    /// each, or with `joint` one scene each (its agents' states in agent order; an active list
+    /// holding part of a scene is an error). Each job names its agent, or its scene.
+    pub fn jobs(
         &mut self,
         batch: &SceneBatch,
         active: &[u32],
-        scratch: impl Fn() -> T + Sync + Send,
-        step: impl Fn(&mut T, usize, &mut [S]) -> Vec<Vec<f32>> + Sync + Send,
-    ) -> Result<Iterated> {
+        joint: bool,
+    ) -> Result<Vec<(usize, &mut [S])>> {
+        if !joint {
+            return Ok(self
+                .select(active)?
+                .into_iter()
+                .map(|(a, state)| (a, std::slice::from_mut(state)))
+                .collect());
+        }
         self.select(active)?;
         let mut scenes = Vec::new();
         let mut at = 0;
@@ -144,15 +151,26 @@ impl<S: SceneOutput + Send> SceneStates<S> {
             rest = tail;
             offset = range.end;
         }
+        Ok(jobs)
+    }
+
+    /// Runs `step` on the whole scenes whose agents `active` names (as `jobs` with `joint`), in
+    /// parallel over scenes with one `scratch()` per worker; `step` gets the scene and its
+    /// agents' states in agent order and returns each agent's scores. Returns the scores and
+    /// logits in `active`'s order.
+    pub fn iterate_scenes<T>(
+        &mut self,
+        batch: &SceneBatch,
+        active: &[u32],
+        scratch: impl Fn() -> T + Sync + Send,
+        step: impl Fn(&mut T, usize, &mut [S]) -> Vec<Vec<f32>> + Sync + Send,
+    ) -> Result<Iterated> {
+        let jobs = self.jobs(batch, active, true)?;
         let results: Vec<Vec<(Vec<f32>, Vec<f32>)>> = jobs
             .into_par_iter()
             .map_init(&scratch, |scratch, (scene, states)| {
                 let scores = step(scratch, scene, states);
-                scores
-                    .into_iter()
-                    .zip(states.iter())
-                    .map(|(q, state)| (q, state.pi().to_vec()))
-                    .collect()
+                with_logits(scores, states)
             })
             .collect();
         Ok(Iterated::from_scenes(
@@ -172,6 +190,15 @@ impl<S: SceneOutput + Send> SceneStates<S> {
         }
         self.states.clear();
     }
+}
+
+/// Each state's scores beside its current logits.
+fn with_logits<S: SceneOutput>(scores: Vec<Vec<f32>>, states: &[S]) -> Vec<(Vec<f32>, Vec<f32>)> {
+    scores
+        .into_iter()
+        .zip(states)
+        .map(|(q, state)| (q, state.pi().to_vec()))
+        .collect()
 }
 
 /// What a CPU path computes for one scene; `PerSceneBackend` runs it over a batch.
@@ -236,6 +263,14 @@ pub struct PerSceneBackend<K: SceneKernel> {
     /// What `prepare` made for the batch being refined.
     shared: Option<K::Shared>,
     states: SceneStates<K::State>,
+    /// The batches started in pool slots (continuous batching).
+    pool: Vec<Option<Started<K>>>,
+}
+
+/// A batch started in a pool slot: what `prepare` made for it and its states.
+struct Started<K: SceneKernel> {
+    shared: K::Shared,
+    states: SceneStates<K::State>,
 }
 
 impl<K: SceneKernel> PerSceneBackend<K> {
@@ -245,6 +280,7 @@ impl<K: SceneKernel> PerSceneBackend<K> {
             kernel,
             shared: None,
             states: SceneStates::default(),
+            pool: Vec::new(),
         }
     }
 
@@ -303,6 +339,90 @@ impl<K: SceneKernel + Sync> Backend for PerSceneBackend<K> {
     fn finish(&mut self, batch: &SceneBatch, out: &mut RefineOutput) -> Result<()> {
         self.states.finish(batch, out);
         self.shared = None;
+        Ok(())
+    }
+
+    fn pools(&self) -> bool {
+        true
+    }
+
+    fn pool_start(
+        &mut self,
+        slot: usize,
+        batch: &SceneBatch,
+        max_iterations: usize,
+    ) -> Result<Option<Vec<f32>>> {
+        if self.pool.len() <= slot {
+            self.pool.resize_with(slot + 1, || None);
+        }
+        if self.pool[slot].is_some() {
+            return Err(Error::Device(format!(
+                "pool slot {slot} already holds a started batch"
+            )));
+        }
+        let kernel = &self.kernel;
+        let shared = kernel.prepare(batch);
+        let mut states = SceneStates::default();
+        let scores = states.start(batch, |s| kernel.start_scene(batch, s, max_iterations));
+        self.pool[slot] = Some(Started { shared, states });
+        Ok(Some(scores))
+    }
+
+    fn pool_reset(&mut self) {
+        self.pool.clear();
+    }
+
+    fn pool_iterate(&mut self, parts: &[PoolPart]) -> Result<Iterated> {
+        let kernel = &self.kernel;
+        let joint = kernel.joint();
+        let mut slots: Vec<Option<&mut Started<K>>> =
+            self.pool.iter_mut().map(Option::as_mut).collect();
+        let mut jobs = Vec::new();
+        for part in parts {
+            let Some(Started { shared, states }) = slots.get_mut(part.slot).and_then(Option::take)
+            else {
+                return Err(Error::Device(format!(
+                    "a pooled step names slot {}, which holds no started batch or is named twice",
+                    part.slot
+                )));
+            };
+            let shared: &K::Shared = shared;
+            for (unit, states) in states.jobs(part.batch, part.active, joint)? {
+                jobs.push((part, shared, unit, states));
+            }
+        }
+        let results: Vec<Vec<(Vec<f32>, Vec<f32>)>> = jobs
+            .into_par_iter()
+            .map_init(
+                || kernel.scratch(),
+                |scratch, (part, shared, unit, states)| {
+                    let (batch, i) = (part.batch, part.iteration);
+                    let scores = if joint {
+                        kernel.iterate_agents(shared, scratch, batch, unit, states, i)
+                    } else {
+                        vec![kernel.iterate_scene(shared, scratch, batch, unit, &mut states[0], i)]
+                    };
+                    with_logits(scores, states)
+                },
+            )
+            .collect();
+        Ok(Iterated::from_scenes(
+            results.into_iter().flatten().collect(),
+        ))
+    }
+
+    fn pool_finish(
+        &mut self,
+        slot: usize,
+        batch: &SceneBatch,
+        out: &mut RefineOutput,
+    ) -> Result<()> {
+        let Some(mut started) = self.pool.get_mut(slot).and_then(Option::take) else {
+            return Err(Error::Device(format!(
+                "pool slot {slot} holds no started batch to finish"
+            )));
+        };
+        started.states.finish(batch, out);
         Ok(())
     }
 }

@@ -21,6 +21,7 @@ mod fused_parity;
 mod joint;
 mod joint_parity;
 mod multi_agent;
+mod pool;
 mod shipped_weights;
 mod stop_rule;
 mod streaming;
