@@ -114,7 +114,11 @@ fn main() {
         // Warm-up, and the check that both give the same outputs.
         let (_, chunked_out, chunked) = pass(&mut engine, &chunks, 0, &policy);
         let (_, pooled_out, pool) = pass(&mut engine, &small, w, &policy);
-        let flat = |outs: &[RefineOutput]| outs.iter().flat_map(bits).collect::<Vec<u32>>();
+        let flat = |outs: &[RefineOutput]| {
+            let mut all = RefineOutput::new(0, batch.modes, batch.steps, 0, 0);
+            outs.iter().for_each(|o| all.append(o.clone()));
+            (bits(&all), all.iterations, all.edges)
+        };
         assert!(
             flat(&chunked_out) == flat(&pooled_out),
             "pooled outputs differ from chunked ones"

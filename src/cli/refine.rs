@@ -1,7 +1,9 @@
-//! `smartrefine refine`: a scene batch in, refined trajectories out. The file is read and
-//! refined a chunk of scenes at a time (`--chunk`), and the output is written chunk by chunk
-//! into its final layout, so memory stays flat however large the file; the output appears only
-//! when every chunk succeeded. Shards (a folder, a glob, several files) give one output each,
+//! `smartrefine refine`: a scene batch in, refined trajectories out. The file is read in groups
+//! of scenes (at most `--chunk`), refined through a pool whose steps hold about `--pool` agents,
+//! later groups started beside earlier ones as their agents stop (docs/scheduling.md,
+//! "Continuous batching"; `--pool 0`: chunk by chunk), and the output is written group by group
+//! into its final layout, so memory stays bounded however large the file; the output appears
+//! only when every group succeeded. Shards (a folder, a glob, several files) give one output each,
 //! under the same name in the `--out` folder.
 
 use std::path::{Path, PathBuf};
