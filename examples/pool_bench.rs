@@ -32,7 +32,7 @@ fn pass(
     width: usize,
     policy: &Policy,
 ) -> (f64, Vec<RefineOutput>, PoolStats) {
-    let mut stream = groups.to_vec().into_iter().map(Ok);
+    let mut stream = groups.iter().cloned().map(Ok);
     let mut outs = Vec::with_capacity(groups.len());
     let mut sink = |_: &SceneBatch, out: RefineOutput| {
         outs.push(out);

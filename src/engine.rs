@@ -264,6 +264,12 @@ impl Engine {
         }
     }
 
+    /// Whether the compute path runs groups side by side (`refine_pooled`; the CPU paths do,
+    /// the GPU path runs them one after another).
+    pub fn pools(&self) -> bool {
+        self.backend.pools()
+    }
+
     /// Refuses joint weights on a backend that computes the official model only.
     fn check_backend(&self) -> Result<()> {
         if self.weights.is_joint() && !self.backend.joint() {

@@ -107,7 +107,13 @@ pub fn run(args: RefineArgs) -> Result<()> {
         } else {
             args.out.clone()
         };
-        let setup = (&config, &policy, args.chunk as usize, args.pool as usize);
+        // A path that does not pool reads chunks, as with --pool 0.
+        let width = if engine.pools() {
+            args.pool as usize
+        } else {
+            0
+        };
+        let setup = (&config, &policy, args.chunk as usize, width);
         refine_file(&mut engine, file, &out, setup, &mut tally, &|n| bar.inc(n))?;
         index.shards.push(ShardEntry {
             file: out.file_name().unwrap_or_default().to_string_lossy().into(),
@@ -156,11 +162,8 @@ pub fn run(args: RefineArgs) -> Result<()> {
             policy.max_iterations,
             tally.histogram,
             tally.steps,
-            if args.pool > 0 {
-                format!(
-                    "pooled, about {} agents each where the path pools",
-                    args.pool
-                )
+            if args.pool > 0 && engine.pools() {
+                format!("pooled, about {} agents each", args.pool)
             } else {
                 "chunk by chunk".into()
             }

@@ -33,7 +33,7 @@ fn pooled(
     width: usize,
     policy: &Policy,
 ) -> (Vec<RefineOutput>, PoolStats) {
-    let mut stream = groups.to_vec().into_iter().map(Ok);
+    let mut stream = groups.iter().cloned().map(Ok);
     let mut outs = Vec::new();
     let mut sink = |_: &SceneBatch, out: RefineOutput| {
         outs.push(out);
