@@ -1,7 +1,7 @@
 """Joint weights (docs/joint.md) through `Engine`: on the joint fixture's multi-agent batch (scenes
 of 1, 2, 8 and 30 agents) the package's outputs equal `smartrefine refine`'s bit for bit on both
 CPU paths, fixed, adaptive under every reduction over agents and under a budget; the fixed run is
-the PyTorch reference's within the Rust parity test's tolerance; a scene's agents iterate
+the PyTorch reference's within the Rust parity test's tolerance, on the GPU too; a scene's agents iterate
 together; and what the library refuses (a scene of more agents than the joint model takes, an
 official file with interaction tensors, an unknown family or reduction) is a ValueError naming
 the tensor, key or option."""
@@ -43,12 +43,15 @@ def test_fixed_equals_the_binary_and_the_pytorch_reference(cli, tmp_path, device
     got = engine(WEIGHTS, device).refine(scenes, fixed=True)
     assert_same_outputs(got, cli_refine(cli, tmp_path, device, "--fixed"), f"joint fixed {device}")
     assert got["traj"].shape == (41, 6, 60, 2) and (got["iterations"] == 5).all()
+    assert_near_the_pytorch_reference(got, device)
+
+
+def assert_near_the_pytorch_reference(got: dict, device: str) -> None:
+    """A fixed run within ATOL + RTOL |ref| of the fixture's PyTorch outputs, edges exact."""
     want, _ = read_safetensors(EXPECTED)
-    for name in ("traj", "scale", "pi"):
+    for name in ("traj", "scale", "pi", "scores"):
         err = np.abs(got[name].astype(np.float64) - want[name]) - RTOL * np.abs(want[name])
         assert err.max() <= ATOL, f"{device} {name}: {err.max()} over the tolerance"
-    scores = np.abs(got["scores"].astype(np.float64) - want["scores"]) - RTOL * np.abs(want["scores"])
-    assert scores.max() <= ATOL
     assert (got["edges"] == want["edges"]).all()
 
 
@@ -122,12 +125,9 @@ def test_broken_joint_weights_are_refused():
 
 
 @pytest.mark.skipif(not has_gpu(), reason="no wgpu adapter (or built without the gpu feature)")
-def test_the_gpu_refuses_joint_weights_or_runs_them():
-    """The GPU path has no interaction kernels yet (docs/joint.md): it refuses joint weights with
-    a message saying so; once it has them, this engine must give the binary's outputs."""
-    try:
-        e = sr.Engine(WEIGHTS, device="gpu")
-    except RuntimeError as refused:
-        assert "joint" in str(refused) and "cpu and reference" in str(refused)
-        return
-    pytest.skip(f"{e.describe()} runs joint weights: its parity belongs to the GPU joint tests")
+def test_the_gpu_runs_joint_weights_within_the_parity_tolerance():
+    """The GPU's interaction kernels (docs/joint.md) through `Engine`: the fixed run on the whole
+    fixture is the PyTorch reference's within the tolerance, every agent at five iterations."""
+    got = engine(WEIGHTS, "gpu").refine(sr.load_scenes(SCENES), fixed=True)
+    assert got["traj"].shape == (41, 6, 60, 2) and (got["iterations"] == 5).all()
+    assert_near_the_pytorch_reference(got, "gpu")
