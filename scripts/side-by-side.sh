@@ -22,7 +22,9 @@ BIN=${SMARTREFINE_BIN:-target/release/smartrefine}
 [ -n "${SMARTREFINE_BIN:-}" ] || cargo build --release --quiet
 W=${WEIGHTS:-tests/fixtures/$CASE.weights.safetensors}
 S=${SCENES:-tests/fixtures/$CASE.scenes.safetensors}
+# The official outputs to check the official run against, where the case has them.
 E=tests/fixtures/$CASE.expected.safetensors
+[ -z "${SCENES:-}" ] && [ -f "$E" ] || E=""
 LOG=$(mktemp)
 trap 'rm -f "$LOG"' EXIT
 
@@ -54,7 +56,8 @@ print(max(json.loads(l).get("sgemm_gflops") or 0 for l in sys.stdin) or "")')
     if [ -n "${OFFICIAL_DIR:-}" ]; then
         for threads in 2 1; do
             # Spinning OpenMP workers: the official code's best on an otherwise idle machine.
-            OMP_WAIT_POLICY=ACTIVE "$PYTHON" scripts/official_bench.py "$W" "$S" "$threads" "$REPEAT" "$E" 2>/dev/null
+            OMP_WAIT_POLICY=ACTIVE "$PYTHON" scripts/official_bench.py "$W" "$S" "$threads" "$REPEAT" $E 2>/dev/null \
+                | python3 -c 'import json, sys; r = json.loads(sys.stdin.read()); r["round"] = int(sys.argv[1]); print(json.dumps(r))' "$round"
         done
     fi
     for d in $DEVICES; do
@@ -63,13 +66,22 @@ print(max(json.loads(l).get("sgemm_gflops") or 0 for l in sys.stdin) or "")')
     done
 done | tee -a "$LOG"
 
-echo "# summary: label, round, scenes/s, model GFLOP/s, sgemm peak GFLOP/s, ratio to the peak"
+echo "# summary: label, round, scenes/s, model GFLOP/s, sgemm peak GFLOP/s, ratio to the peak, ratio to the official code (2 threads, same round)"
 python3 - "$LOG" <<'PY'
 import json, sys
-for line in open(sys.argv[1]):
-    r = json.loads(line)
-    if "label" in r and "gflops_per_sec" in r:
-        ratio = "%.2f" % r["vs_sgemm_peak"] if r["vs_sgemm_peak"] else "n/a"
-        print("%-14s %d %8.1f %7.1f %7s %s" % (r["label"], r["round"], r["scenes_per_sec"],
-              r["gflops_per_sec"], "%.1f" % r["sgemm_gflops"] if r["sgemm_gflops"] else "n/a", ratio))
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.startswith("{")]
+official = {r["round"]: r["scenes_per_sec"] for r in rows
+            if r.get("implementation") == "official" and r.get("threads") == 2 and "round" in r}
+for r in rows:
+    if r.get("implementation") == "official":
+        label, gflops, peak, ratio = "official-%dt" % r["threads"], None, None, None
+    elif "gflops_per_sec" in r:
+        label, gflops, peak, ratio = r["label"], r["gflops_per_sec"], r["sgemm_gflops"], r["vs_sgemm_peak"]
+    else:
+        continue
+    base = official.get(r.get("round"))
+    print("%-14s %s %8.1f %7s %7s %5s %6s" % (
+        label, r.get("round", "-"), r["scenes_per_sec"],
+        "%.1f" % gflops if gflops else "-", "%.1f" % peak if peak else "-",
+        "%.2f" % ratio if ratio else "-", "%.2fx" % (r["scenes_per_sec"] / base) if base else "-"))
 PY

@@ -9,7 +9,7 @@ use crate::cpu::CpuBackend;
 use crate::error::{Error, ParseError, Result};
 use crate::fused::FusedCpuBackend;
 #[cfg(feature = "gpu")]
-use crate::gpu::{AdapterRequirement, GpuBackend, adapter};
+use crate::gpu::{AdapterRequirement, GpuBackend, GpuOptions, adapter};
 use crate::model::{ModelConfig, Weights};
 use crate::scene::{RefineOutput, SceneBatch};
 use crate::schedule::{Backend, Policy, PoolStats, Pooling, refine, refine_pooled};
@@ -95,6 +95,8 @@ pub struct EngineBuilder {
     subgroups: bool,
     #[cfg(feature = "gpu")]
     limits: Option<wgpu::Limits>,
+    #[cfg_attr(not(feature = "gpu"), allow(dead_code))]
+    expected_scenes: Option<usize>,
 }
 
 impl EngineBuilder {
@@ -122,6 +124,16 @@ impl EngineBuilder {
     #[cfg(feature = "gpu")]
     pub fn adapter_limits(mut self, limits: wgpu::Limits) -> Self {
         self.limits = Some(limits);
+        self
+    }
+
+    /// About how many scenes the engine will refine in all, where the caller knows (default: a
+    /// long job). Only the GPU path on a software adapter uses it: a job of fewer than
+    /// [`crate::gpu::SHORT_JOB_SCENES`] runs the tiled kernel, which compiles in seconds, instead
+    /// of the per-neighbour kernel, which compiles for minutes the first time a weights file is
+    /// used and runs about 2.4x faster after that.
+    pub fn expected_scenes(mut self, scenes: usize) -> Self {
+        self.expected_scenes = Some(scenes);
         self
     }
 
@@ -159,18 +171,13 @@ impl EngineBuilder {
 
     #[cfg(feature = "gpu")]
     fn gpu_backend(&self, weights: &Arc<Weights>) -> Result<Box<dyn Backend>> {
-        let any = AdapterRequirement::Any;
-        let backend = match (&self.limits, self.subgroups) {
-            (None, true) => GpuBackend::new(weights.clone(), any)?,
-            (Some(limits), true) => GpuBackend::with_limits(weights.clone(), any, limits)?,
-            (None, false) => GpuBackend::without_subgroups(weights.clone(), any)?,
-            (Some(_), false) => {
-                return Err(Error::Input(
-                    "adapter limits and kernels without subgroups cannot be asked together yet"
-                        .into(),
-                ));
-            }
+        let options = GpuOptions {
+            subgroups: self.subgroups,
+            limits: self.limits.clone(),
+            expected_scenes: self.expected_scenes,
+            ..GpuOptions::default()
         };
+        let backend = GpuBackend::open(weights.clone(), AdapterRequirement::Any, &options)?;
         Ok(Box::new(backend))
     }
 
@@ -196,6 +203,7 @@ impl Engine {
             subgroups: true,
             #[cfg(feature = "gpu")]
             limits: None,
+            expected_scenes: None,
         }
     }
 

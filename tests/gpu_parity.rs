@@ -181,6 +181,21 @@ fn both_attention_kernels_match_the_cpu() {
             "a software adapter that can run the per-neighbour kernel uses it by default"
         );
     }
+    // A short job takes the tiled kernel everywhere (it compiles in seconds); one just long
+    // enough takes what a job of unknown length takes.
+    use smartrefine::gpu::{GpuOptions, SHORT_JOB_SCENES};
+    for (scenes, want) in [
+        (8, AttendKind::Tiled),
+        (SHORT_JOB_SCENES - 1, AttendKind::Tiled),
+        (SHORT_JOB_SCENES, auto.attend_kind()),
+    ] {
+        let options = GpuOptions {
+            expected_scenes: Some(scenes),
+            ..GpuOptions::default()
+        };
+        let gpu = GpuBackend::open(weights.clone(), AdapterRequirement::Any, &options).unwrap();
+        assert_eq!(gpu.attend_kind(), want, "a job of {scenes} scenes");
+    }
     let batch = scenes("argo1");
     let policy = Policy::fixed(weights.config.iterations);
     let mut cpu = CpuBackend::new(weights.clone());

@@ -19,7 +19,12 @@ __version__: str
 
 class Engine:
     def __init__(
-        self, weights: Union[_Path, Mapping[str, Any]], device: str = "auto", *, metadata: Optional[Mapping[str, Any]] = None
+        self,
+        weights: Union[_Path, Mapping[str, Any]],
+        device: str = "auto",
+        *,
+        metadata: Optional[Mapping[str, Any]] = None,
+        expected_scenes: Optional[int] = None,
     ) -> None: ...
     @property
     def config(self) -> dict[str, Any]: ...

@@ -21,13 +21,16 @@ use crate::errors::{file_to_py, guarded, value_error};
 
 /// SmartRefine weights on a compute device.
 ///
-/// Engine(weights, device="auto", *, metadata=None)
+/// Engine(weights, device="auto", *, metadata=None, expected_scenes=None)
 ///
 /// `weights`: a safetensors file (path), or a dict of arrays under the official parameter names
 /// (bare or prefixed `target_encoder.`, e.g. a PyTorch `state_dict`); `metadata` gives such a
 /// dict the hyper-parameters a file keeps in its metadata (`num_heads`, `r_lo`, `r_hi`,
 /// `radius_decay`, `num_modes`). `device`: "cpu" (the fused CPU path), "reference" (the f64
 /// reference), "gpu" (wgpu) or "auto" (a hardware GPU when there is one, else "cpu").
+/// `expected_scenes`: about how many scenes the engine will refine in all, where known; on a
+/// software adapter a short job then runs the GPU kernel that compiles in seconds (as
+/// `smartrefine refine` does for its files); None expects a long job.
 #[pyclass(frozen, module = "smartrefine")]
 pub struct Engine {
     engine: Mutex<engine::Engine>,
@@ -64,12 +67,13 @@ fn load_weights(
 #[pymethods]
 impl Engine {
     #[new]
-    #[pyo3(signature = (weights, device = "auto", *, metadata = None))]
+    #[pyo3(signature = (weights, device = "auto", *, metadata = None, expected_scenes = None))]
     fn new(
         py: Python<'_>,
         weights: &Bound<'_, PyAny>,
         device: &str,
         metadata: Option<&Bound<'_, PyAny>>,
+        expected_scenes: Option<usize>,
     ) -> PyResult<Self> {
         let device: Device = device
             .parse()
@@ -78,7 +82,11 @@ impl Engine {
         let config = weights.config.clone();
         let parameters = weights.parameter_count();
         let family = weights.family().name();
-        let engine = py.detach(|| guarded(|| engine::Engine::new(weights, device)))?;
+        let mut builder = engine::Engine::builder().device(device);
+        if let Some(scenes) = expected_scenes {
+            builder = builder.expected_scenes(scenes);
+        }
+        let engine = py.detach(|| guarded(|| builder.build(weights)))?;
         Ok(Self {
             described: engine.describe(),
             engine: Mutex::new(engine),

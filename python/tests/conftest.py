@@ -13,6 +13,7 @@ import os
 import struct
 import subprocess
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import pytest
@@ -60,11 +61,12 @@ def cli():
 _ENGINES: dict = {}
 
 
-def engine(weights: Path, device: str = "cpu") -> sr.Engine:
-    """One engine per (weights, device) for the whole session (GPU engines compile kernels)."""
-    key = (str(weights), device)
+def engine(weights: Path, device: str = "cpu", expected_scenes: Optional[int] = None) -> sr.Engine:
+    """One engine per (weights, device, expected scenes) for the whole session (GPU engines
+    compile kernels)."""
+    key = (str(weights), device, expected_scenes)
     if key not in _ENGINES:
-        _ENGINES[key] = sr.Engine(weights, device=device)
+        _ENGINES[key] = sr.Engine(weights, device=device, expected_scenes=expected_scenes)
     return _ENGINES[key]
 
 

@@ -2,7 +2,9 @@
 outputs equal the binary's output file bit for bit (the arrays, and the file `save_outputs` writes
 byte for byte), on the fused CPU path and, where a wgpu adapter exists, on the GPU (the argo1
 fixture only: a software adapter compiles the GPU kernels slowly, and the Rust GPU tests have
-already compiled them for these weights into Mesa's shader cache)."""
+already compiled them for these weights into Mesa's shader cache). On the GPU the package's engine
+is told the job's size, as the binary knows it from the file (`expected_scenes`), so both run the
+same kernels."""
 
 from __future__ import annotations
 
@@ -22,7 +24,9 @@ def refine_both(cli, tmp_path, weights, scenes_path, device, **options):
     if "budget" in options:
         args += ["--budget", repr(options["budget"])]
     cli(*args, "--out", tmp_path / "cli.safetensors")
-    got = engine(weights, device).refine(sr.load_scenes(scenes_path), **options)
+    batch = sr.load_scenes(scenes_path)
+    scenes = len(batch["lane_offsets"]) - 1
+    got = engine(weights, device, expected_scenes=scenes).refine(batch, **options)
     sr.save_outputs(got, tmp_path / "py.safetensors")
     want = sr.load_outputs(tmp_path / "cli.safetensors")
     return got, want, (tmp_path / "py.safetensors").read_bytes(), (tmp_path / "cli.safetensors").read_bytes()

@@ -101,7 +101,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
         )));
     }
     let config = weights.config.clone();
-    let mut engine = Engine::new(weights, args.engine.device)?;
+    // The warm-up pass and the timed ones.
+    let expected = file.scenes() * (args.repeat + 1);
+    let mut engine = Engine::builder()
+        .device(args.engine.device)
+        .expected_scenes(expected)
+        .build(weights)?;
     let size = args.batch.unwrap_or(file.scenes()).clamp(1, file.scenes());
     let indices: Vec<usize> = (0..file.scenes()).collect();
     let batches: Vec<_> = indices.chunks(size).map(|c| file.select(c)).collect();

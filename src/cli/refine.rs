@@ -82,7 +82,15 @@ pub fn run(args: RefineArgs) -> Result<()> {
     let sharded = inputs.len() > 1 || args.scenes.iter().any(|p| p.is_dir());
     let policy = args.policy.policy(weights.config.iterations)?;
     let config = weights.config.clone();
-    let mut engine = Engine::new(weights, args.engine.device)?;
+    let files = inputs
+        .iter()
+        .map(|p| SceneFile::open(p))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    let total: usize = files.iter().map(SceneFile::scenes).sum();
+    let mut engine = Engine::builder()
+        .device(args.engine.device)
+        .expected_scenes(total)
+        .build(weights)?;
     if args.verbose {
         eprintln!("device: {}", engine.describe());
     }
@@ -90,11 +98,6 @@ pub fn run(args: RefineArgs) -> Result<()> {
         histogram: vec![0; policy.max_iterations + 1],
         ..Tally::default()
     };
-    let files = inputs
-        .iter()
-        .map(|p| SceneFile::open(p))
-        .collect::<std::result::Result<Vec<_>, _>>()?;
-    let total: usize = files.iter().map(SceneFile::scenes).sum();
     let bar = progress(total as u64, "refining");
     let mut index = ShardIndex::default();
     if sharded {

@@ -90,8 +90,8 @@ pub const PER_NEIGHBOUR_BINDINGS: &[Binding] = &[
 /// Which retrieval/attention kernel a backend runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AttendKind {
-    /// `PerNeighbour` where the adapter runs on the CPU (a software adapter) with 8-wide subgroups,
-    /// else `Tiled`.
+    /// `PerNeighbour` where the adapter runs on the CPU (a software adapter) with 8-wide subgroups
+    /// and the job is long (`AttendJob`), else `Tiled`.
     Auto,
     /// attend.wgsl, on every adapter.
     Tiled,
@@ -121,6 +121,27 @@ impl Tile {
     }
 }
 
+/// Below this many scenes a job is short: on a software adapter `AttendKind::Auto` then takes the
+/// tiled kernel. The per-neighbour kernel compiles for minutes the first time a weights file is
+/// used and then runs about 2.4x faster: on lavapipe it pays for itself after about 270 scenes
+/// (docs/performance.md, "The three kernels and the first run").
+pub const SHORT_JOB_SCENES: usize = 256;
+
+/// The kernel asked for and the job it is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AttendJob {
+    pub kind: AttendKind,
+    /// About how many scenes the backend will refine in all; `None`: a long job.
+    pub expected_scenes: Option<usize>,
+}
+
+impl AttendJob {
+    /// Whether `Auto` on a software adapter may take the per-neighbour kernel.
+    fn long(self) -> bool {
+        self.expected_scenes.is_none_or(|n| n >= SHORT_JOB_SCENES)
+    }
+}
+
 /// The built kernel(s): one for every segment block, or one per block.
 pub enum AttendKernels {
     Tiled(Kernel, Tile),
@@ -128,10 +149,11 @@ pub enum AttendKernels {
 }
 
 impl AttendKernels {
-    pub fn build(ctx: &GpuContext, weights: &Weights, kind: AttendKind) -> Result<Self> {
+    pub fn build(ctx: &GpuContext, weights: &Weights, job: AttendJob) -> Result<Self> {
         let width_fits = ctx.subgroup_size == Some(SUBGROUP_WIDTH);
-        let per_neighbour = match kind {
-            AttendKind::Auto => width_fits && ctx.adapter.device_type == wgpu::DeviceType::Cpu,
+        let software = ctx.adapter.device_type == wgpu::DeviceType::Cpu;
+        let per_neighbour = match job.kind {
+            AttendKind::Auto => width_fits && software && job.long(),
             AttendKind::Tiled => false,
             AttendKind::PerNeighbour if width_fits => true,
             AttendKind::PerNeighbour => {

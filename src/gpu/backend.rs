@@ -9,7 +9,7 @@ use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
 use super::adapter::AdapterRequirement;
-use super::attend::{self, AttendKind, Tile as AttendTile};
+use super::attend::{self, AttendJob, AttendKind, Tile as AttendTile};
 use super::bindings::{BatchShape, PARAMS_RECORD, Resource};
 use super::buffers::{BatchBuffers, FINISH_READS, readback_bytes};
 use super::context::{GpuContext, Requirements};
@@ -63,10 +63,38 @@ fn requirements(subgroups: bool) -> Requirements {
     }
 }
 
+/// How to open a [`GpuBackend`]: `GpuOptions::default()` is what `GpuBackend::new` opens.
+#[derive(Debug, Clone)]
+pub struct GpuOptions {
+    /// Use subgroup operations where the adapter offers them (else the kernels every adapter
+    /// runs, and the tiled retrieval/attention kernel).
+    pub subgroups: bool,
+    /// The retrieval/attention kernel (`Auto`: chosen by adapter and job size).
+    pub attend: AttendKind,
+    /// No device limit better than these (`wgpu::Limits::default()` is WebGPU's guarantee):
+    /// the kernels that fit, or an error naming the limit.
+    pub limits: Option<wgpu::Limits>,
+    /// About how many scenes the backend will refine in all, where the caller knows
+    /// (`AttendKind::Auto` takes the kernel that compiles in seconds for a short job on a
+    /// software adapter); `None` expects a long one.
+    pub expected_scenes: Option<usize>,
+}
+
+impl Default for GpuOptions {
+    fn default() -> Self {
+        Self {
+            subgroups: true,
+            attend: AttendKind::Auto,
+            limits: None,
+            expected_scenes: None,
+        }
+    }
+}
+
 impl GpuBackend {
     /// A backend on the adapter `requirement` prefers.
     pub fn new(weights: Arc<Weights>, requirement: AdapterRequirement) -> Result<Self> {
-        Self::build(weights, requirement, true, AttendKind::Auto, None)
+        Self::open(weights, requirement, &GpuOptions::default())
     }
 
     /// `new` on a device opened with no limit better than `cap`'s (`wgpu::Limits::default()`
@@ -76,7 +104,15 @@ impl GpuBackend {
         requirement: AdapterRequirement,
         cap: &wgpu::Limits,
     ) -> Result<Self> {
-        Self::build(weights, requirement, true, AttendKind::Auto, Some(cap))
+        let limits = Some(cap.clone());
+        Self::open(
+            weights,
+            requirement,
+            &GpuOptions {
+                limits,
+                ..GpuOptions::default()
+            },
+        )
     }
 
     /// `new` with the retrieval/attention kernel `kind` (to compare the kernels on one adapter).
@@ -85,7 +121,11 @@ impl GpuBackend {
         requirement: AdapterRequirement,
         kind: AttendKind,
     ) -> Result<Self> {
-        Self::build(weights, requirement, true, kind, None)
+        let options = GpuOptions {
+            attend: kind,
+            ..GpuOptions::default()
+        };
+        Self::open(weights, requirement, &options)
     }
 
     /// `with_attend` on a device with no limit better than `cap`'s.
@@ -95,7 +135,12 @@ impl GpuBackend {
         kind: AttendKind,
         cap: &wgpu::Limits,
     ) -> Result<Self> {
-        Self::build(weights, requirement, true, kind, Some(cap))
+        let options = GpuOptions {
+            attend: kind,
+            limits: Some(cap.clone()),
+            ..GpuOptions::default()
+        };
+        Self::open(weights, requirement, &options)
     }
 
     /// `new` with the kernels every adapter runs, never subgroup operations (to compare the
@@ -104,15 +149,18 @@ impl GpuBackend {
         weights: Arc<Weights>,
         requirement: AdapterRequirement,
     ) -> Result<Self> {
-        Self::build(weights, requirement, false, AttendKind::Tiled, None)
+        let options = GpuOptions {
+            subgroups: false,
+            ..GpuOptions::default()
+        };
+        Self::open(weights, requirement, &options)
     }
 
-    fn build(
+    /// A backend on the adapter `requirement` prefers, opened as `options` say.
+    pub fn open(
         weights: Arc<Weights>,
         requirement: AdapterRequirement,
-        subgroups: bool,
-        kind: AttendKind,
-        cap: Option<&wgpu::Limits>,
+        options: &GpuOptions,
     ) -> Result<Self> {
         let config = weights.config.clone();
         if config.num_heads > attend::MAX_HEADS || !HIDDEN.is_multiple_of(config.num_heads) {
@@ -123,7 +171,11 @@ impl GpuBackend {
                 config.num_heads
             )));
         }
-        let ctx = GpuContext::open(requirement, &requirements(subgroups), cap)?;
+        let ctx = GpuContext::open(
+            requirement,
+            &requirements(options.subgroups),
+            options.limits.as_ref(),
+        )?;
         let alignment = u64::from(ctx.limits.min_uniform_buffer_offset_alignment);
         if !PARAMS_RECORD.is_multiple_of(alignment)
             || !NEIGHBOUR_STRIDE_BYTES.is_multiple_of(alignment)
@@ -134,7 +186,11 @@ impl GpuBackend {
                 ctx.adapter
             )));
         }
-        let kernels = Kernels::build(&ctx, &weights, kind)?;
+        let job = AttendJob {
+            kind: options.attend,
+            expected_scenes: options.expected_scenes,
+        };
+        let kernels = Kernels::build(&ctx, &weights, job)?;
         let packed = PackedWeights::new(&weights);
         let (weights_main, weights_neighbour) = ctx.checked("uploading the weights", |device| {
             let main = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -413,7 +469,11 @@ pub(super) fn floats(bytes: &[u8]) -> Vec<f32> {
 
 impl Backend for GpuBackend {
     fn describe(&self) -> String {
-        format!("gpu: {}", self.ctx.adapter)
+        let attention = match self.kernels.attend_tile() {
+            Some(tile) => format!("tiled attention, {}-row tiles", tile.rows()),
+            None => "per-neighbour attention".to_string(),
+        };
+        format!("gpu: {}; {attention}", self.ctx.adapter)
     }
 
     fn joint(&self) -> bool {

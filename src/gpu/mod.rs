@@ -34,5 +34,5 @@ mod upload;
 mod weights;
 
 pub use adapter::{AdapterRequirement, AdapterSummary};
-pub use attend::{AttendKind, Tile as AttendTile};
-pub use backend::{DispatchStats, GpuBackend};
+pub use attend::{AttendKind, SHORT_JOB_SCENES, Tile as AttendTile};
+pub use backend::{DispatchStats, GpuBackend, GpuOptions};

@@ -8,7 +8,7 @@
 
 use bytemuck::Pod;
 
-use super::attend::{self, AttendKernels, AttendKind};
+use super::attend::{self, AttendJob, AttendKernels, AttendKind};
 use super::bindings::{Access, BatchShape, Binding};
 use super::context::GpuContext;
 use super::pipelines::{Kernel, KernelOp};
@@ -175,11 +175,11 @@ pub struct Kernels {
 }
 
 impl Kernels {
-    pub fn build(ctx: &GpuContext, weights: &Weights, kind: AttendKind) -> Result<Self> {
+    pub fn build(ctx: &GpuContext, weights: &Weights, job: AttendJob) -> Result<Self> {
         Ok(Self {
             start: Kernel::new(ctx, start::spec())?,
             anchors: Kernel::new(ctx, anchors::spec())?,
-            attend: AttendKernels::build(ctx, weights, kind)?,
+            attend: AttendKernels::build(ctx, weights, job)?,
             update: Kernel::new(ctx, update::spec())?,
             head: Kernel::new(ctx, head::spec())?,
             interact: match weights.is_joint() {
