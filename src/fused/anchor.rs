@@ -15,7 +15,7 @@
 //!   categorical embeddings enter the stacked second-layer product as a one-hot input.
 
 use super::interact::InteractScratch;
-use super::kernels::{W, madd};
+use super::kernels::{W, head_values};
 use super::simd::Simd;
 use super::tile::{
     Column, TILE, columns, columns_mut, exp, layer_norm, layer_norm_stats, normed, product_all,
@@ -291,7 +291,12 @@ fn anchor_tile_scores<S: Simd, const OB: usize>(
     out: &mut [f32],
 ) {
     let heads = qk.len() / W;
-    let stats = layer_norm_stats::<S>(e);
+    // The statistics only where this pass norms the tile (they are unused otherwise).
+    let stats = if normalise {
+        layer_norm_stats::<S>(e)
+    } else {
+        (S::splat(0.0), S::splat(1.0))
+    };
     let mut padding = [f32::NEG_INFINITY; TILE];
     let (lo, hi) = (an.start.max(t * TILE), an.end.min((t + 1) * TILE));
     padding[lo - t * TILE..hi - t * TILE].fill(0.0);
@@ -515,8 +520,9 @@ pub fn attend_block<const FMA: bool, S: Simd, const OB: usize>(
         let e = &embeddings[range.start * W * TILE..range.end * W * TILE];
         let p = &mut scores[offset * heads * TILE..(offset + count) * heads * TILE];
         offset += count;
-        let Ok(ma) = (&mut m[a * W..(a + 1) * W]).try_into() else {
-            continue;
+        let ma: &mut [f32; W] = match (&mut m[a * W..(a + 1) * W]).try_into() {
+            Ok(row) => row,
+            Err(_) => continue,
         };
         anchor_output::<FMA, S, OB>(block, heads, e, p, count, sums, totals, ma);
     }
@@ -572,18 +578,12 @@ fn anchor_output<const FMA: bool, S: Simd, const OB: usize>(
 
     // m = V_h (sum_j a_j n_j) / total_h + c_h per head, from the input-major values: each input
     // feature's row of a head's outputs is contiguous, so the product needs no horizontal sums.
-    let dh = W / heads;
-    for h in 0..heads {
-        let md = &mut m[h * dh..(h + 1) * dh];
-        for (c, &sc) in sums[h * W..(h + 1) * W].iter().enumerate() {
-            let vc = &block.value_t[c * W + h * dh..c * W + (h + 1) * dh];
-            for (o, &v) in md.iter_mut().zip(vc) {
-                *o = madd::<FMA>(sc, v, *o);
-            }
-        }
-        let inv = 1.0 / totals[h];
-        for (o, &b) in md.iter_mut().zip(&block.value.bias[h * dh..(h + 1) * dh]) {
-            *o = b + inv * *o;
-        }
-    }
+    head_values::<FMA>(
+        &block.value_t,
+        &block.value.bias,
+        sums,
+        Some(&totals[..]),
+        heads,
+        m,
+    );
 }

@@ -9,7 +9,7 @@
 //!
 //! `t*` comes from the shared `geometry::pair_geometry`, so it is decided as on every path.
 
-use super::kernels::{W, dot_row, layer_norm_row, madd, relu};
+use super::kernels::{W, dot_row, head_values, layer_norm_row, relu};
 use super::weights::Dense;
 use crate::geometry::PairGeometry;
 use crate::model::{InteractionBlock, LayerNorm, Linear, PAIR_FEATURES};
@@ -171,11 +171,11 @@ pub fn interact<const FMA: bool, const OB: usize>(
     let m = sized(&mut scratch.m, agents * W);
     let mut qk = [0.0f32; W];
     let mut logits = vec![0.0f32; sources];
-    let mut mean = [0.0f32; W];
+    let mut means = vec![0.0f32; heads * W];
     for a in 0..agents {
         let qa = &q[a * W..(a + 1) * W];
         let ha = &h[a * sources * W..(a + 1) * sources * W];
-        for head in 0..heads {
+        for (head, mean) in means.chunks_exact_mut(W).enumerate() {
             qk.fill(0.0);
             for d in head * dh..(head + 1) * dh {
                 let kd = &block.key.weight[d * W..(d + 1) * W];
@@ -202,16 +202,10 @@ pub fn interact<const FMA: bool, const OB: usize>(
             for v in mean.iter_mut() {
                 *v *= scale;
             }
-            // The head's outputs from the input-major values: no horizontal sums.
-            let md = &mut m[a * W + head * dh..a * W + (head + 1) * dh];
-            md.copy_from_slice(&block.value.bias[head * dh..(head + 1) * dh]);
-            for (c, &mc) in mean.iter().enumerate() {
-                let vc = &block.value_t[c * W + head * dh..c * W + (head + 1) * dh];
-                for (o, &v) in md.iter_mut().zip(vc) {
-                    *o = madd::<FMA>(mc, v, *o);
-                }
-            }
         }
+        // Every head's outputs at once from the input-major values: no horizontal sums.
+        let ma = &mut m[a * W..(a + 1) * W];
+        head_values::<FMA>(&block.value_t, &block.value.bias, &means, None, heads, ma);
     }
 
     // Gated update: x + out_proj(sigmoid(lin_ih(m) + lin_hh(xn)) * m).

@@ -222,6 +222,102 @@ pub fn dot_row<const FMA: bool>(a: &[f32], b: &[f32]) -> f32 {
     reduce(part)
 }
 
+/// Multi-head value products with the weights input-major (`value_t` `[64][64]`): for every head
+/// `h` and output `o` of its `dh` = 64 / `heads`, `m[h dh + o] = b + inv_h sum_c x[h][c]
+/// value_t[c][h dh + o]` with `inv_h = 1 / totals[h]` (`totals` given), else `m[h dh + o] = b +
+/// sum_c ...` accumulated onto the bias; the inputs `c` in order either way. `x` is `[heads][64]`.
+/// With a common head width all 64 sums stay in registers across the inputs.
+#[inline(always)]
+pub fn head_values<const FMA: bool>(
+    value_t: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    totals: Option<&[f32]>,
+    heads: usize,
+    m: &mut [f32],
+) {
+    match W / heads.max(1) {
+        4 if heads == 16 => head_values_of::<FMA, 4>(value_t, bias, x, totals, m),
+        8 if heads == 8 => head_values_of::<FMA, 8>(value_t, bias, x, totals, m),
+        16 if heads == 4 => head_values_of::<FMA, 16>(value_t, bias, x, totals, m),
+        _ => head_values_any::<FMA>(value_t, bias, x, totals, heads, m),
+    }
+}
+
+/// `head_values` for heads of `DH` outputs.
+#[inline(always)]
+fn head_values_of<const FMA: bool, const DH: usize>(
+    value_t: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    totals: Option<&[f32]>,
+    m: &mut [f32],
+) {
+    let (Some(bias), Some(m)) = (bias.get(..W), m.get_mut(..W)) else {
+        return;
+    };
+    let heads = W / DH;
+    let mut acc = [0.0f32; W];
+    if totals.is_none() {
+        acc.copy_from_slice(bias);
+    }
+    for c in 0..W {
+        let Some(vt) = value_t.get(c * W..(c + 1) * W) else {
+            return;
+        };
+        for h in 0..heads {
+            let xc = x[h * W + c];
+            for o in h * DH..(h + 1) * DH {
+                acc[o] = madd::<FMA>(xc, vt[o], acc[o]);
+            }
+        }
+    }
+    match totals {
+        Some(totals) => {
+            for h in 0..heads {
+                let inv = 1.0 / totals[h];
+                for o in h * DH..(h + 1) * DH {
+                    m[o] = bias[o] + inv * acc[o];
+                }
+            }
+        }
+        None => m.copy_from_slice(&acc),
+    }
+}
+
+/// `head_values` for any head count, one head at a time.
+#[inline(always)]
+fn head_values_any<const FMA: bool>(
+    value_t: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    totals: Option<&[f32]>,
+    heads: usize,
+    m: &mut [f32],
+) {
+    let dh = W / heads.max(1);
+    for h in 0..heads {
+        let md = &mut m[h * dh..(h + 1) * dh];
+        let bh = &bias[h * dh..(h + 1) * dh];
+        match totals {
+            Some(_) => md.fill(0.0),
+            None => md.copy_from_slice(bh),
+        }
+        for (c, &xc) in x[h * W..(h + 1) * W].iter().enumerate() {
+            let vc = &value_t[c * W + h * dh..c * W + (h + 1) * dh];
+            for (o, &v) in md.iter_mut().zip(vc) {
+                *o = madd::<FMA>(xc, v, *o);
+            }
+        }
+        if let Some(totals) = totals {
+            let inv = 1.0 / totals[h];
+            for (o, &b) in md.iter_mut().zip(bh) {
+                *o = b + inv * *o;
+            }
+        }
+    }
+}
+
 /// LayerNorm of one 64-wide row in place, with biased variance.
 #[inline(always)]
 pub fn layer_norm_row(x: &mut [f32], gamma: &[f32], beta: &[f32]) {

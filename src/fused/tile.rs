@@ -79,7 +79,12 @@ pub fn product_tiles<S: Simd, const OB: usize, const P: usize>(
             }
         }
         for (kk, wk) in group.chunks_exact(GROUP).enumerate() {
-            let xv: [S::V; P] = std::array::from_fn(|p| S::load(&xs[p * k + kk]));
+            // A loop, not `array::from_fn`: its closure need not inherit the entry point's
+            // instruction set (the loads can become calls).
+            let mut xv = [S::splat(0.0); P];
+            for (p, v) in xv.iter_mut().enumerate() {
+                *v = S::load(&xs[p * k + kk]);
+            }
             for o in 0..OB {
                 let wo = S::splat(wk[offset + o]);
                 for p in 0..P {
@@ -97,7 +102,8 @@ pub fn product_tiles<S: Simd, const OB: usize, const P: usize>(
 
 /// `product_tiles` over every one of `tiles` back-to-back tiles. With `OB` = 16 (a 32-register
 /// instruction set) three tiles go at once, eight output columns each (24 accumulators), and the
-/// remainder two or one at a time; otherwise one tile at a time.
+/// remainder two or one at a time; otherwise one tile at a time. (Three tiles of two columns
+/// each on 16 registers, 12 chains of multiply-adds instead of 8, measured no faster on AVX2.)
 #[inline(always)]
 pub fn product_all<S: Simd, const OB: usize>(
     w: &Blocked,
