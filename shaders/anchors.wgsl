@@ -1,7 +1,8 @@
 // Anchors and radii (docs/model.md iteration steps 1-3) for every (active scene, mode, segment), in
 // f32 as the reference forms them: path length from the origin, radius clamp(factor * L, r_lo,
 // r_hi), anchor = scene-frame point at step (s+1) T/N - 1, heading from the step reaching it
-// (kept as cos/sin). One invocation per (active scene, mode). Dispatcher: src/gpu/anchors.rs.
+// (kept as cos/sin), the factor decay * 0.5^i of each row's own iteration i (its active-list
+// entry). One invocation per (active scene, mode). Dispatcher: src/gpu/anchors.rs.
 //
 // Every product and sum of the frame transform and of the path length is rounded to f32 on its
 // own, in the order the reference writes it (geometry.wgsl: `rounded`, `distance`).
@@ -14,14 +15,13 @@ struct AnchorsParams {
     steps: u32,              // T
     segments: u32,           // N
     steps_per_segment: u32,  // T / N
-    radius_factor: f32,      // decay * 0.5^i (dimensionless)
     r_lo: f32,               // metres
     r_hi: f32,               // metres
     fence: u32,              // 0 at run time, unknown to the compiler: see `rounded`
 }
 
 @group(0) @binding(0) var<uniform> params: AnchorsParams;
-@group(0) @binding(1) var<storage, read> active_scenes: array<u32>;       // [A]
+@group(0) @binding(1) var<storage, read> active_scenes: array<ActiveRow>;  // [A]
 @group(0) @binding(2) var<storage, read> traj: array<f32>;         // [S, K, T, 2] agent frame
 @group(0) @binding(3) var<storage, read> scenes: array<Scene>;     // [S]
 @group(0) @binding(4) var<storage, read_write> anchors: array<Anchor>;  // [A, N, K]
@@ -44,7 +44,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let slot = unit / params.modes;
     let mode = unit % params.modes;
-    let scene_index = active_scenes[slot];
+    let entry = active_scenes[slot];
+    let scene_index = entry.row;
     let scene = scenes[scene_index];
     let base = (scene_index * params.modes + mode) * params.steps * 2u;
 
@@ -56,7 +57,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         length += distance(d);
         previous = p;
     }
-    var radius = length * params.radius_factor;
+    var radius = length * entry.radius_factor;
     if (radius < params.r_lo) {
         radius = params.r_lo;
     } else if (radius > params.r_hi) {
@@ -78,6 +79,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         a.heading = heading;
         a.radius = radius;
         a.scene = scene_index;
+        a.iteration = entry.iteration;
         anchors[(slot * params.segments + s) * params.modes + mode] = a;
     }
 }

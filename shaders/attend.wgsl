@@ -284,6 +284,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     }
     attended[(slot * params.modes + mode) * HIDDEN + lid] = m;
     if (lid == 0u) {
-        write_edges(scene, mode, total);
+        write_edges(a, mode, total);
     }
 }

@@ -11,7 +11,7 @@ struct AttendParams {
     modes: u32,           // K
     segments: u32,        // N
     segment: u32,         // s, this block
-    iteration: u32,       // i (0-based)
+    pad0: u32,
     max_iterations: u32,  // I', rows of `edges` per scene
     heads: u32,           // attention heads (<= MAX_HEADS)
     head_dim: u32,        // H / heads
@@ -185,8 +185,8 @@ fn attended_value(c: u32) -> f32 {
     return m;
 }
 
-// The neighbour count of (scene, mode) for this iteration and block.
-fn write_edges(scene: u32, mode: u32, total: u32) {
-    let at = (scene * params.max_iterations + params.iteration) * params.segments + params.segment;
+// The neighbour count of anchor `a` (its scene, at its row's iteration) of `mode` for this block.
+fn write_edges(a: Anchor, mode: u32, total: u32) {
+    let at = (a.scene * params.max_iterations + a.iteration) * params.segments + params.segment;
     edges[at * params.modes + mode] = i32(total);
 }

@@ -21,7 +21,8 @@ struct Anchor {
     heading: vec2<f32>,   // (cos, sin) of the anchor heading
     radius: f32,          // metres
     scene: u32,           // batch index
-    pad: vec2<u32>,
+    iteration: u32,       // the iteration its row runs (0-based)
+    pad: u32,
 }
 
 // `v` unchanged, behind an integer operation the compiler cannot fold (`params.fence` is 0):

@@ -6,7 +6,7 @@
 
 struct HeadParams {
     modes: u32,      // K
-    pos_embed: u32,  // offset of pos_embed[i + 1], words
+    pos_embed: u32,  // offset of pos_embed[0], words (row i + 1 per active entry's iteration i)
     active_count: u32,  // A
     pad0: u32,
     logit: MlpAt,
@@ -16,7 +16,7 @@ struct HeadParams {
 }
 
 @group(0) @binding(0) var<uniform> params: HeadParams;
-@group(0) @binding(2) var<storage, read> active_scenes: array<u32>;          // [A]
+@group(0) @binding(2) var<storage, read> active_scenes: array<ActiveRow>;     // [A]
 @group(0) @binding(3) var<storage, read> state_x: array<f32>;         // [S, K, H]
 @group(0) @binding(4) var<storage, read_write> state_h: array<f32>;   // [S, K, H]
 @group(0) @binding(5) var<storage, read_write> pi: array<f32>;        // [S, K]
@@ -26,9 +26,10 @@ struct HeadParams {
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let mode = wg.x;
     let slot = wg.y;
-    let row = active_scenes[slot] * params.modes + mode;
+    let entry = active_scenes[slot];
+    let row = entry.row * params.modes + mode;
     let x = state_x[row * HIDDEN + lid];
-    let pos = weights[params.pos_embed + lid];
+    let pos = weights[params.pos_embed + (entry.iteration + 1u) * HIDDEN + lid];
 
     stage(x + pos, lid);
     let hidden = mlp_hidden(params.logit, lid);

@@ -12,7 +12,7 @@ struct ApplyParams {
 }
 
 @group(0) @binding(0) var<uniform> params: ApplyParams;
-@group(0) @binding(2) var<storage, read> active_scenes: array<u32>;         // [A]
+@group(0) @binding(2) var<storage, read> active_scenes: array<ActiveRow>;    // [A]
 @group(0) @binding(3) var<storage, read> attended: array<f32>;              // [A, K, H]
 @group(0) @binding(4) var<storage, read_write> state_x: array<f32>;         // [S, K, H]
 
@@ -20,7 +20,7 @@ struct ApplyParams {
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let mode = wg.x;
     let slot = wg.y;
-    let row = active_scenes[slot];
+    let row = active_scenes[slot].row;
     state_x[(row * params.modes + mode) * HIDDEN + lid] =
         attended[(slot * params.modes + mode) * HIDDEN + lid];
 }

@@ -13,7 +13,7 @@ struct UpdateParams {
     steps: u32,              // T
     segment: u32,            // s
     steps_per_segment: u32,  // T / N
-    pos_embed: u32,          // offset of pos_embed[i + 1], words
+    pos_embed: u32,          // offset of pos_embed[0], words (row i + 1 per active entry)
     pad0: u32,
     pad1: u32,
     pad2: u32,
@@ -30,7 +30,7 @@ struct UpdateParams {
 }
 
 @group(0) @binding(0) var<uniform> params: UpdateParams;
-@group(0) @binding(2) var<storage, read> active_scenes: array<u32>;           // [A]
+@group(0) @binding(2) var<storage, read> active_scenes: array<ActiveRow>;      // [A]
 @group(0) @binding(3) var<storage, read> attended: array<f32>;         // [A, K, H]
 @group(0) @binding(4) var<storage, read_write> state_x: array<f32>;    // [S, K, H]
 @group(0) @binding(5) var<storage, read_write> traj: array<f32>;       // [S, K, T, 2]
@@ -48,8 +48,8 @@ fn decoder_hidden(mlp: MlpAt, din: f32, lid: u32) -> f32 {
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let mode = wg.x;
     let slot = wg.y;
-    let scene = active_scenes[slot];
-    let row = scene * params.modes + mode;
+    let entry = active_scenes[slot];
+    let row = entry.row * params.modes + mode;
     let x = state_x[row * HIDDEN + lid];
     let m = attended[(slot * params.modes + mode) * HIDDEN + lid];
 
@@ -80,7 +80,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     state_x[row * HIDDEN + lid] = x2;
 
     // Offsets and scales of steps [s T/N, (s+1) T/N).
-    let din = x2 + weights[params.pos_embed + lid];
+    let din = x2 + weights[params.pos_embed + (entry.iteration + 1u) * HIDDEN + lid];
     let outputs = 2u * params.steps_per_segment;
     let first = (row * params.steps + params.segment * params.steps_per_segment) * 2u;
     decoder_hidden(params.loc, din, lid);

@@ -1,5 +1,6 @@
 //! Dispatcher of `shaders/anchors.wgsl`: the anchors and retrieval radii of every (active
-//! scene, mode, segment) of an iteration, from the trajectories as they were at its start.
+//! scene, mode, segment) of an iteration, from the trajectories as they were at its start; each
+//! row's radius factor and iteration come with it in the active list.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -21,8 +22,6 @@ pub struct AnchorsParams {
     pub segments: u32,
     /// T / N.
     pub steps_per_segment: u32,
-    /// `decay * 0.5^i`, dimensionless.
-    pub radius_factor: f32,
     /// Metres.
     pub r_lo: f32,
     /// Metres.
@@ -53,19 +52,14 @@ pub fn spec() -> KernelSpec {
     KernelSpec::new(OP.label, false, &[GEOMETRY, ANCHORS], BINDINGS)
 }
 
-pub fn params(
-    config: &ModelConfig,
-    iteration: usize,
-    active: usize,
-    modes: usize,
-) -> AnchorsParams {
+/// The radius factor comes per row, with its iteration, in the active list (`upload::ActiveRow`).
+pub fn params(config: &ModelConfig, active: usize, modes: usize) -> AnchorsParams {
     AnchorsParams {
         active_count: active as u32,
         modes: modes as u32,
         steps: config.future_steps as u32,
         segments: config.segments as u32,
         steps_per_segment: config.steps_per_segment() as u32,
-        radius_factor: config.radius_factor(iteration),
         r_lo: config.r_lo,
         r_hi: config.r_hi,
         fence: 0,

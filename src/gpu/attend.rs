@@ -33,8 +33,8 @@ pub struct AttendParams {
     pub segments: u32,
     /// s, the block run.
     pub segment: u32,
-    /// i, 0-based.
-    pub iteration: u32,
+    /// The iteration comes per row, in its anchor record.
+    pub _pad0: u32,
     /// I', rows of `edges` per scene.
     pub max_iterations: u32,
     pub heads: u32,
@@ -238,7 +238,6 @@ pub fn params(
     config: &ModelConfig,
     block: &BlockAt,
     segment: usize,
-    iteration: usize,
     max_iterations: usize,
     modes: usize,
 ) -> AttendParams {
@@ -247,7 +246,7 @@ pub fn params(
         modes: modes as u32,
         segments: config.segments as u32,
         segment: segment as u32,
-        iteration: iteration as u32,
+        _pad0: 0,
         max_iterations: max_iterations as u32,
         heads: config.num_heads as u32,
         head_dim: head_dim as u32,

@@ -11,19 +11,20 @@ use wgpu::util::DeviceExt;
 use super::adapter::AdapterRequirement;
 use super::attend::{self, AttendKind, Tile as AttendTile};
 use super::bindings::{BatchShape, PARAMS_RECORD, Resource};
-use super::buffers::{BatchBuffers, FINISH_READS, readback_bytes};
+use super::buffers::{BatchBuffers, readback_bytes};
 use super::context::{GpuContext, Requirements};
 use super::groups::BindGroups;
 use super::interact;
 use super::ops::{self, Kernels, Op, Step};
 use super::pipelines::{CHANNELS, ELEMENTS};
-use super::upload::{LaneRecord, box_records, lane_records, scene_records};
+use super::pool::Held;
+use super::upload::{ActiveRow, LaneRecord, box_records};
 use super::weights::{NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, PackedWeights};
 use crate::error::{Error, Result};
 use crate::geometry::LaneBoxes;
 use crate::model::{HIDDEN, ModelConfig, Weights};
 use crate::scene::{RefineOutput, SceneBatch};
-use crate::schedule::{Backend, Iterated, check_joint_scenes};
+use crate::schedule::{Backend, Iterated, PoolPart};
 
 /// What the backend has dispatched since it was built.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -39,15 +40,18 @@ pub struct DispatchStats {
 pub struct GpuBackend {
     pub(super) ctx: GpuContext,
     pub(super) config: ModelConfig,
-    packed: PackedWeights,
-    kernels: Kernels,
-    buffers: BatchBuffers,
+    pub(super) packed: PackedWeights,
+    pub(super) kernels: Kernels,
+    pub(super) buffers: BatchBuffers,
     groups: Option<BindGroups>,
-    shape: Option<BatchShape>,
-    stats: DispatchStats,
+    /// The held batches' rows and lane records (`scenes`, `lane_points`: their extent).
+    pub(super) shape: Option<BatchShape>,
+    pub(super) stats: DispatchStats,
     scene_cap: Option<usize>,
-    /// Per row of the started batch, its scene's first row and agent count (joint weights).
-    joint_scenes: Vec<(u32, u32)>,
+    /// Per row of the held batches, its scene's first row and agent count (joint weights).
+    pub(super) joint_scenes: Vec<(u32, u32)>,
+    /// The started batches, by slot (`pool`).
+    pub(super) held: Vec<Held>,
 }
 
 /// What the kernels need of an adapter (`subgroups`: use subgroup operations where offered):
@@ -161,6 +165,7 @@ impl GpuBackend {
             stats: DispatchStats::default(),
             scene_cap: None,
             joint_scenes: Vec::new(),
+            held: Vec::new(),
         })
     }
 
@@ -196,7 +201,12 @@ impl GpuBackend {
     }
 
     /// The shape of a batch like `batch` of `scenes` scenes run for up to `max_iterations`.
-    fn shape_of(&self, batch: &SceneBatch, scenes: usize, max_iterations: usize) -> BatchShape {
+    pub(super) fn shape_of(
+        &self,
+        batch: &SceneBatch,
+        scenes: usize,
+        max_iterations: usize,
+    ) -> BatchShape {
         BatchShape {
             scenes,
             modes: batch.modes,
@@ -220,7 +230,7 @@ impl GpuBackend {
 
     /// Scenes per chunk the adapter's limits allow for batches shaped like `batch`, ignoring
     /// lane points.
-    fn scene_limit(&self, batch: &SceneBatch) -> usize {
+    pub(super) fn scene_limit(&self, batch: &SceneBatch) -> usize {
         let l = &self.ctx.limits;
         let k = batch.modes as u64;
         let one = BatchShape {
@@ -260,7 +270,7 @@ impl GpuBackend {
     }
 
     /// Writes params records, one per `PARAMS_RECORD` slot; returns each record's offset.
-    fn write_params(&mut self, records: &[Vec<u8>]) -> Result<Vec<u32>> {
+    pub(super) fn write_params(&mut self, records: &[Vec<u8>]) -> Result<Vec<u32>> {
         let mut bytes = Vec::with_capacity(records.len() * PARAMS_RECORD as usize);
         let mut offsets = Vec::with_capacity(records.len());
         for r in records {
@@ -280,18 +290,19 @@ impl GpuBackend {
         Ok(offsets)
     }
 
-    /// Submits `encoder` after copying the first `bytes` of each buffer in `copies` into staging,
-    /// one after another, and reads them back.
+    /// Submits `encoder` after copying `bytes` from `offset` of each buffer in `copies` into
+    /// staging, one after another, and reads them back.
     pub(super) fn submit_and_read(
         &self,
         mut encoder: wgpu::CommandEncoder,
-        copies: &[(Resource, u64)],
+        copies: &[(Resource, u64, u64)],
     ) -> Result<Vec<u8>> {
         let mut at = 0;
         let staging = self.buffers.staging();
-        for &(what, bytes) in copies {
+        for &(what, offset, bytes) in copies {
             if bytes > 0 {
-                encoder.copy_buffer_to_buffer(self.buffers.buffer(what), 0, staging, at, bytes);
+                let source = self.buffers.buffer(what);
+                encoder.copy_buffer_to_buffer(source, offset, staging, at, bytes);
             }
             at += bytes;
         }
@@ -299,43 +310,41 @@ impl GpuBackend {
         self.ctx.read(staging, at)
     }
 
-    /// Checks an iteration's request, uploads the active list and the params records of its
-    /// ops (`Op::iteration`); returns its dispatches, or `None` when no scene is active.
+    /// Checks an iteration's request (the chunked path's batch, in slot 0), uploads its active
+    /// list and the params records of its ops (`Op::iteration`); returns its dispatches, or
+    /// `None` when no scene is active.
     pub(super) fn prepare_iteration(
         &mut self,
         iteration: usize,
         active: &[u32],
     ) -> Result<Option<Vec<Dispatch>>> {
+        let mut rows = Vec::with_capacity(active.len());
+        self.active_rows(0, iteration, active, &mut rows)?;
+        self.prepare_rows(&rows)
+    }
+
+    /// Uploads the active list `rows` (each row at its own iteration) and the params records of
+    /// an iteration's ops; returns its dispatches, or `None` when no row is active.
+    pub(super) fn prepare_rows(&mut self, rows: &[ActiveRow]) -> Result<Option<Vec<Dispatch>>> {
         let shape = self.shape()?;
-        if iteration >= shape.max_iterations {
-            return Err(Error::Device(format!(
-                "iteration {iteration} past the {} the batch was started for",
-                shape.max_iterations
-            )));
-        }
-        if let Some(&bad) = active.iter().find(|&&a| a as usize >= shape.scenes) {
-            return Err(Error::Device(format!(
-                "active scene {bad} past the batch's {} scenes",
-                shape.scenes
-            )));
-        }
-        if active.is_empty() {
+        if rows.is_empty() {
             return Ok(None);
         }
         self.ctx.queue.write_buffer(
             self.buffers.buffer(Resource::ActiveScenes),
             0,
-            bytemuck::cast_slice(active),
+            bytemuck::cast_slice(rows),
         );
         let step = Step {
             config: &self.config,
             packed: &self.packed,
             shape: &shape,
-            iteration,
-            rows: active.len(),
+            rows: rows.len(),
+            first_row: 0,
         };
         if self.kernels.joint() {
-            let slots = interact::joint_slots(active, &self.joint_scenes)?;
+            let active: Vec<u32> = rows.iter().map(|r| r.row).collect();
+            let slots = interact::joint_slots(&active, &self.joint_scenes)?;
             self.ctx.queue.write_buffer(
                 self.buffers.buffer(Resource::JointSlots),
                 0,
@@ -348,13 +357,13 @@ impl GpuBackend {
         Ok(Some(
             ops.into_iter()
                 .zip(offsets)
-                .map(|(op, offset)| self.dispatch(op, offset, active.len(), shape.modes))
+                .map(|(op, offset)| self.dispatch(op, offset, rows.len(), shape.modes))
                 .collect(),
         ))
     }
 
     /// `op` over `rows` rows of `modes` modes, its params record at `offset`.
-    fn dispatch(&self, op: Op, offset: u32, rows: usize, modes: usize) -> Dispatch {
+    pub(super) fn dispatch(&self, op: Op, offset: u32, rows: usize, modes: usize) -> Dispatch {
         let (_, window) = self.kernels.index(op);
         Dispatch {
             op,
@@ -455,114 +464,57 @@ impl Backend for GpuBackend {
     }
 
     fn start(&mut self, batch: &SceneBatch, max_iterations: usize) -> Result<Vec<f32>> {
-        let s = batch.agents();
-        let k = batch.modes;
-        let limit = self.scene_limit(batch);
-        if s > limit {
-            return Err(Error::Device(format!(
-                "{s} agents in one batch, but the adapter's limits (max_storage_buffer_binding_size, \
-                 max_compute_workgroups_per_dimension) allow {limit} on {}",
-                self.ctx.adapter
-            )));
-        }
-        if self.kernels.joint() {
-            check_joint_scenes(batch)?;
-            self.joint_scenes = (0..s)
-                .map(|a| {
-                    let range = batch.agent_range(batch.scene_of(a));
-                    (range.start as u32, range.len() as u32)
-                })
-                .collect();
-        }
-        let shape = self.shape_of(batch, s, max_iterations);
-        self.shape = Some(shape);
-        self.buffers.ensure(&self.ctx, &shape)?;
-        let scenes = scene_records(batch)?;
-        let lanes = lane_records(batch);
-        let q = &self.ctx.queue;
-        let b = &self.buffers;
-        q.write_buffer(
-            b.buffer(Resource::Traj),
-            0,
-            bytemuck::cast_slice(&batch.traj),
-        );
-        q.write_buffer(
-            b.buffer(Resource::Embed),
-            0,
-            bytemuck::cast_slice(&batch.embed),
-        );
-        q.write_buffer(b.buffer(Resource::Scenes), 0, bytemuck::cast_slice(&scenes));
-        if !lanes.is_empty() {
-            q.write_buffer(b.buffer(Resource::Lanes), 0, bytemuck::cast_slice(&lanes));
-        }
-        let step = Step {
-            config: &self.config,
-            packed: &self.packed,
-            shape: &shape,
-            iteration: 0,
-            rows: s,
-        };
-        let offsets = self.write_params(&[Op::Start.params(&step)])?;
-        let start = offsets
-            .into_iter()
-            .map(|offset| self.dispatch(Op::Start, offset, s, k))
-            .collect::<Vec<_>>();
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        encoder.clear_buffer(self.buffers.buffer(Resource::Edges), 0, None);
-        self.record(&mut encoder, &start)?;
-        // The initial scores, [S, K] (no logits yet).
-        let scores = Resource::Scores.bytes(&shape, s).unwrap_or(0) / 2;
-        let bytes = self.submit_and_read(encoder, &[(Resource::Scores, scores)])?;
-        self.stats.submissions += 1;
-        Ok(floats(&bytes))
+        self.reset_pool();
+        self.start_in(0, batch, max_iterations)?.ok_or_else(|| {
+            Error::Device("the GPU backend refused a batch while holding none".into())
+        })
     }
 
     fn iterate(
         &mut self,
-        _batch: &SceneBatch,
+        batch: &SceneBatch,
         iteration: usize,
         active: &[u32],
     ) -> Result<Iterated> {
-        let Some(dispatches) = self.prepare_iteration(iteration, active)? else {
-            return Ok(Iterated::default());
-        };
-        let (a, shape) = (active.len(), self.shape()?);
-        let k = shape.modes;
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        self.record(&mut encoder, &dispatches)?;
-        let scores = Resource::Scores.bytes(&shape, a).unwrap_or(0);
-        let bytes = self.submit_and_read(encoder, &[(Resource::Scores, scores)])?;
-        self.count_iteration(a, dispatches.len(), 1);
-        let mut scores = floats(&bytes);
-        let pi = scores.split_off(a * k);
-        Ok(Iterated { scores, pi })
+        self.iterate_parts(&[PoolPart {
+            slot: 0,
+            batch,
+            iteration,
+            active,
+        }])
     }
 
     fn finish(&mut self, _batch: &SceneBatch, out: &mut RefineOutput) -> Result<()> {
-        let shape = self.shape()?;
-        let copies = FINISH_READS.map(|r| (r, r.bytes(&shape, shape.scenes).unwrap_or(0)));
-        let [traj, scale, pi, edges] = copies.map(|(_, bytes)| bytes as usize);
-        if out.traj.len() * 4 != traj
-            || out.scale.len() * 4 != scale
-            || out.pi.len() * 4 != pi
-            || out.edges.len() * 4 != edges
-            || out.max_iterations != shape.max_iterations
-        {
-            return Err(Error::Device(
-                "finish was given an output shaped unlike the started batch".into(),
-            ));
-        }
-        let encoder = self.ctx.device.create_command_encoder(&Default::default());
-        let bytes = self.submit_and_read(encoder, &copies)?;
-        self.stats.submissions += 1;
-        let (traj_b, rest) = bytes.split_at(traj);
-        let (scale_b, rest) = rest.split_at(scale);
-        let (pi_b, edges_b) = rest.split_at(pi);
-        out.traj = floats(traj_b);
-        out.scale = floats(scale_b);
-        out.pi = floats(pi_b);
-        out.edges = bytemuck::pod_collect_to_vec(edges_b);
-        self.shape = None;
-        Ok(())
+        self.finish_slot(0, out)
+    }
+
+    fn pools(&self) -> bool {
+        true
+    }
+
+    fn pool_start(
+        &mut self,
+        slot: usize,
+        batch: &SceneBatch,
+        max_iterations: usize,
+    ) -> Result<Option<Vec<f32>>> {
+        self.start_in(slot, batch, max_iterations)
+    }
+
+    fn pool_reset(&mut self) {
+        self.reset_pool();
+    }
+
+    fn pool_iterate(&mut self, parts: &[PoolPart]) -> Result<Iterated> {
+        self.iterate_parts(parts)
+    }
+
+    fn pool_finish(
+        &mut self,
+        slot: usize,
+        _batch: &SceneBatch,
+        out: &mut RefineOutput,
+    ) -> Result<()> {
+        self.finish_slot(slot, out)
     }
 }

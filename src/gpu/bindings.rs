@@ -7,7 +7,7 @@
 //! resource knows its size from the batch's shape (`Resource::bytes`).
 
 use super::interact::JointSlot;
-use super::upload::{AnchorRecord, LaneRecord, SceneRecord};
+use super::upload::{ActiveRow, AnchorRecord, LaneRecord, SceneRecord};
 use crate::error::{Error, Result};
 use crate::model::HIDDEN;
 
@@ -51,7 +51,7 @@ pub enum Resource {
     Scenes,
     /// `[A, N, K]` anchor records of the iteration.
     Anchors,
-    /// `[A]` the scenes still refining.
+    /// `[A]` the rows still refining, each with its iteration (`upload::ActiveRow`).
     ActiveScenes,
     /// `[S, K, D]` backbone embeddings.
     Embed,
@@ -128,7 +128,7 @@ impl Resource {
             }
             Self::Scenes => r * size_of::<SceneRecord>() as u64,
             Self::Anchors => r * n * k * size_of::<AnchorRecord>() as u64,
-            Self::ActiveScenes => r * 4,
+            Self::ActiveScenes => r * size_of::<ActiveRow>() as u64,
             Self::Embed => r * k * d * f32,
             Self::Traj | Self::Scale => r * k * t * 2 * f32,
             Self::StateX | Self::StateH | Self::Attended => r * k * h * f32,

@@ -1,6 +1,7 @@
 //! Device buffers that live as long as the backend: each one only grows (a batch that fits the
 //! current capacity reuses it), and a generation counter tells the bind groups when to rebuild.
-//! Indexed by `Resource`; each one's size comes from the batch's shape (`Resource::bytes`).
+//! Indexed by `Resource`; each one's size comes from the batch's shape (`Resource::bytes`). A
+//! pooled backend grows them keeping what the batches it holds have there (`ensure_keeping`).
 
 use super::bindings::{BatchShape, Resource};
 use super::context::GpuContext;
@@ -34,8 +35,29 @@ impl GrowBuffer {
 
     /// Makes room for `bytes`; returns whether the buffer was replaced (its contents are lost).
     pub fn ensure(&mut self, ctx: &GpuContext, bytes: u64) -> Result<bool> {
+        Ok(self.grow(ctx, bytes)?.is_some())
+    }
+
+    /// `ensure`, keeping the contents: where the buffer is replaced, `encoder` copies the old
+    /// one into the new, and the old one is returned (to live until `encoder` is submitted).
+    pub fn ensure_keeping(
+        &mut self,
+        ctx: &GpuContext,
+        bytes: u64,
+        encoder: &mut wgpu::CommandEncoder,
+    ) -> Result<Option<wgpu::Buffer>> {
+        let old_capacity = self.capacity;
+        let old = self.grow(ctx, bytes)?;
+        if let Some(old) = &old {
+            encoder.copy_buffer_to_buffer(old, 0, &self.buffer, 0, old_capacity);
+        }
+        Ok(old)
+    }
+
+    /// Makes room for `bytes`; returns the replaced buffer, if it was.
+    fn grow(&mut self, ctx: &GpuContext, bytes: u64) -> Result<Option<wgpu::Buffer>> {
         if bytes <= self.capacity {
-            return Ok(false);
+            return Ok(None);
         }
         let limit = ctx.limits.max_buffer_size;
         let binding = ctx.limits.max_storage_buffer_binding_size;
@@ -57,11 +79,11 @@ impl GrowBuffer {
             .max(MIN_BYTES)
             .next_multiple_of(256);
         let grown = if grown > max { bytes } else { grown };
-        self.buffer = ctx.checked(&format!("allocating `{}`", self.label), |_| {
+        let buffer = ctx.checked(&format!("allocating `{}`", self.label), |_| {
             allocate(ctx, self.label, self.usage, grown)
         })?;
         self.capacity = grown;
-        Ok(true)
+        Ok(Some(std::mem::replace(&mut self.buffer, buffer)))
     }
 }
 
@@ -145,6 +167,38 @@ impl BatchBuffers {
             self.generation += 1;
         }
         Ok(())
+    }
+
+    /// `ensure`, keeping the contents of the buffers in `keep` (the batches held beside the one
+    /// being started): their copies are submitted before this returns, so that later writes
+    /// land after them. Returns whether it submitted.
+    pub fn ensure_keeping(
+        &mut self,
+        ctx: &GpuContext,
+        shape: &BatchShape,
+        keep: &[Resource],
+    ) -> Result<bool> {
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let mut old = Vec::new();
+        let mut replaced = false;
+        for (resource, buffer) in &mut self.grow {
+            let bytes = resource.bytes(shape, shape.scenes).unwrap_or(0);
+            if keep.contains(resource) {
+                if let Some(b) = buffer.ensure_keeping(ctx, bytes, &mut encoder)? {
+                    old.push(b);
+                }
+            } else {
+                replaced |= buffer.ensure(ctx, bytes)?;
+            }
+        }
+        replaced |= self.staging.ensure(ctx, readback_bytes(shape))?;
+        if !old.is_empty() {
+            ctx.queue.submit([encoder.finish()]);
+        }
+        if replaced || !old.is_empty() {
+            self.generation += 1;
+        }
+        Ok(!old.is_empty())
     }
 
     /// Sizes every per-batch buffer, and the staging buffer, for a batch shaped `shape`.

@@ -7,7 +7,6 @@ use bytemuck::{Pod, Zeroable};
 use super::bindings::{Binding, Resource, read, window, write};
 use super::pipelines::{Grid, HEAD, KernelOp, KernelSpec, PARAMS_RECORD};
 use super::weights::{MlpAt, QualityAt, SharedAt};
-use crate::model::HIDDEN;
 
 /// Mirrors `HeadParams` in head.wgsl.
 #[repr(C)]
@@ -15,7 +14,7 @@ use crate::model::HIDDEN;
 pub struct HeadParams {
     /// K.
     pub modes: u32,
-    /// Offset of `pos_embed[i + 1]`, words.
+    /// Offset of `pos_embed[0]`, words (each row reads `pos_embed[i + 1]` of its own iteration).
     pub pos_embed: u32,
     /// A: the logits follow the `[A, K]` scores in the scores buffer.
     pub active_count: u32,
@@ -49,10 +48,10 @@ pub fn spec() -> KernelSpec {
     KernelSpec::new(OP.label, true, &[HEAD], BINDINGS)
 }
 
-pub fn params(shared: &SharedAt, iteration: usize, active: usize, modes: usize) -> HeadParams {
+pub fn params(shared: &SharedAt, active: usize, modes: usize) -> HeadParams {
     HeadParams {
         modes: modes as u32,
-        pos_embed: shared.pos_embed + ((iteration + 1) * HIDDEN) as u32,
+        pos_embed: shared.pos_embed,
         active_count: active as u32,
         _pad: 0,
         logit: shared.logit,

@@ -11,7 +11,7 @@ use super::bindings::{Resource, parse_for_tests};
 use super::head::HeadParams;
 use super::start::StartParams;
 use super::update::UpdateParams;
-use super::upload::{AnchorRecord, LaneRecord, SceneRecord};
+use super::upload::{ActiveRow, AnchorRecord, LaneRecord, SceneRecord};
 use super::weights::{AttentionAt, LaneEmbedAt, LinearAt, MlpAt, NormAt, QualityAt, UpdateAt};
 use super::{anchors, head, start, update};
 
@@ -101,7 +101,7 @@ impl Mirror for UpdateAt {
 
 impl Mirror for StartParams {
     fn leaves(p: &str, at: usize, out: &mut Leaves) {
-        plain!(out, p, at, StartParams: scenes, modes, embed_dim, pos_embed);
+        plain!(out, p, at, StartParams: scenes, modes, embed_dim, pos_embed, first_row);
         nested!(out, p, at, StartParams: fc_encoder: LinearAt);
         inline!(out, p, at, StartParams: quality: QualityAt);
     }
@@ -110,13 +110,13 @@ impl Mirror for StartParams {
 impl Mirror for AnchorsParams {
     fn leaves(p: &str, at: usize, out: &mut Leaves) {
         plain!(out, p, at, AnchorsParams: active_count, modes, steps, segments,
-            steps_per_segment, radius_factor, r_lo, r_hi, fence);
+            steps_per_segment, r_lo, r_hi, fence);
     }
 }
 
 impl Mirror for AttendParams {
     fn leaves(p: &str, at: usize, out: &mut Leaves) {
-        plain!(out, p, at, AttendParams: modes, segments, segment, iteration, max_iterations,
+        plain!(out, p, at, AttendParams: modes, segments, segment, max_iterations,
             heads, head_dim, key_scale);
         inline!(out, p, at, AttendParams: lane_embed: LaneEmbedAt);
         plain!(out, p, at, AttendParams: fence);
@@ -146,6 +146,12 @@ impl Mirror for SceneRecord {
     }
 }
 
+impl Mirror for ActiveRow {
+    fn leaves(p: &str, at: usize, out: &mut Leaves) {
+        plain!(out, p, at, ActiveRow: row, iteration, radius_factor);
+    }
+}
+
 impl Mirror for LaneRecord {
     fn leaves(p: &str, at: usize, out: &mut Leaves) {
         plain!(out, p, at, LaneRecord: position, vector, flags);
@@ -154,7 +160,7 @@ impl Mirror for LaneRecord {
 
 impl Mirror for AnchorRecord {
     fn leaves(p: &str, at: usize, out: &mut Leaves) {
-        plain!(out, p, at, AnchorRecord: position, heading, radius, scene);
+        plain!(out, p, at, AnchorRecord: position, heading, radius, scene, iteration);
     }
 }
 
@@ -210,6 +216,7 @@ fn every_mirror_has_the_fields_and_offsets_of_its_wgsl_struct() {
     check::<SceneRecord>(&attend, "Scene");
     check::<LaneRecord>(&attend, "Lane");
     check::<AnchorRecord>(&attend, "Anchor");
+    check::<ActiveRow>(&attend, "ActiveRow");
 }
 
 #[test]
@@ -226,7 +233,7 @@ fn a_moved_or_renamed_field_is_named() {
 
 #[test]
 fn the_cost_model_counts_records_as_the_kernels_lay_them_out() {
-    use crate::gpu_cost::kernels::{ANCHOR_RECORD, LANE_RECORD, SCENE_RECORD};
+    use crate::gpu_cost::kernels::{ACTIVE_ROW, ANCHOR_RECORD, LANE_RECORD, SCENE_RECORD};
     let shape = super::bindings::BatchShape {
         scenes: 1,
         modes: 1,
@@ -242,4 +249,5 @@ fn the_cost_model_counts_records_as_the_kernels_lay_them_out() {
     assert_eq!(bytes(Resource::Lanes), LANE_RECORD);
     assert_eq!(bytes(Resource::Scenes), SCENE_RECORD);
     assert_eq!(bytes(Resource::Anchors), ANCHOR_RECORD);
+    assert_eq!(bytes(Resource::ActiveScenes), ACTIVE_ROW);
 }

@@ -7,7 +7,8 @@
 //! kernel), `pipelines` (sources, workgroup sizes, layouts), one dispatcher per kernel (each with
 //! its `OP`), `neighbour_code` (the per-neighbour code specialised to a segment block's weights,
 //! for software adapters), `ops` (the op list: an iteration's dispatches, the built kernels),
-//! `groups` (bind groups), `backend` (the scheduler's side), `trace` (an iteration kernel by
+//! `groups` (bind groups), `backend` (the scheduler's side), `pool` (several started batches
+//! in one set of buffers, each row at its own iteration: continuous batching), `trace` (an iteration kernel by
 //! kernel, for parity tests), `mirror` (tests: every Rust mirror against its WGSL struct).
 //! `interact` dispatches the joint model's interaction step (docs/joint.md).
 
@@ -26,6 +27,7 @@ mod mirror;
 mod neighbour_code;
 mod ops;
 mod pipelines;
+mod pool;
 mod prelude;
 mod start;
 mod trace;

@@ -2,7 +2,8 @@
 //! `OP` (label, binding table, workgroup rule, the resource it writes) and its params; an `Op`
 //! is one dispatch of one of them. An iteration's dispatches are `Op::iteration`, the stages every
 //! path runs (`cpu::stages::Stage::iteration`) less the one without a kernel; the backend writes
-//! one params record per op and records the ops in that order, the trace reads each op's output
+//! one params record per op and records the ops in that order (no record depends on the iteration:
+//! each active row carries its own, `upload::ActiveRow`, so one set serves a pooled step), the trace reads each op's output
 //! after it runs, the cost model counts the same list, and what a device must offer (storage and
 //! uniform bindings per stage) is counted from the tables.
 
@@ -37,10 +38,11 @@ pub struct Step<'a> {
     pub config: &'a ModelConfig,
     pub packed: &'a PackedWeights,
     pub shape: &'a BatchShape,
-    /// The iteration (0 for `Start`).
-    pub iteration: usize,
-    /// Rows dispatched over: the batch's scenes for `Start`, the active scenes otherwise.
+    /// Rows dispatched over: the started batch's agents for `Start`, the active rows otherwise
+    /// (each with its own iteration, in the active list).
     pub rows: usize,
+    /// `Start`: the started batch's first row in the state buffers.
+    pub first_row: usize,
 }
 
 fn record<T: Pod>(params: &T) -> Vec<u8> {
@@ -99,20 +101,20 @@ impl Op {
     /// Its params record.
     pub fn params(self, step: &Step) -> Vec<u8> {
         let (config, packed, shape) = (step.config, step.packed, step.shape);
-        let (i, k) = (step.iteration, shape.modes);
+        let k = shape.modes;
         match self {
             Op::Start => record(&start::params(
                 &packed.shared,
+                step.first_row,
                 step.rows,
                 k,
                 shape.embed_dim,
             )),
-            Op::Anchors => record(&anchors::params(config, i, step.rows, k)),
+            Op::Anchors => record(&anchors::params(config, step.rows, k)),
             Op::Attend(s) => record(&attend::params(
                 config,
                 &packed.blocks[s],
                 s,
-                i,
                 shape.max_iterations,
                 k,
             )),
@@ -121,10 +123,9 @@ impl Op {
                 &packed.shared,
                 &packed.blocks[s],
                 s,
-                i,
                 k,
             )),
-            Op::Head => record(&head::params(&packed.shared, i, step.rows, k)),
+            Op::Head => record(&head::params(&packed.shared, step.rows, k)),
             Op::Interact(s) => match packed.interaction.get(s) {
                 Some(block) => record(&interact::params(config, block, s, k)),
                 None => Vec::new(),

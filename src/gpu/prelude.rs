@@ -4,7 +4,8 @@
 //! model's (`model::LAYER_NORM_EPS`, `cpu::refine::MIN_SCALE`), the head count bound and the
 //! hidden width the kernels', the neighbour region's offsets the weight packer's
 //! (`weights::NEIGHBOUR_REGION`), the retrieval's box hierarchy's (`geometry::BOX_CHUNK`,
-//! `BOX_SLACK`, `BOX_MARGIN`).
+//! `BOX_SLACK`, `BOX_MARGIN`). It also declares the active list's record (`upload::ActiveRow`),
+//! which every kernel reading the list shares.
 
 use super::neighbour_code::literal;
 use super::weights::{NEIGHBOUR_REGION, NEIGHBOUR_VEC4};
@@ -14,6 +15,11 @@ use crate::model::{HIDDEN, LAYER_NORM_EPS};
 
 /// Heads the attention kernels' workgroup arrays have room for.
 pub const MAX_HEADS: usize = 8;
+
+/// One entry of an iteration's active list: the row it runs, that row's iteration (0-based) and
+/// its radius factor `decay * 0.5^i` as the host computes it (`ModelConfig::radius_factor`).
+const ACTIVE_ROW: &str = "struct ActiveRow {\n    row: u32,\n    iteration: u32,\n    \
+                          radius_factor: f32,\n    pad: u32,\n}\n";
 
 /// The WGSL `const` declarations of every shared constant.
 pub fn prelude() -> String {
@@ -37,6 +43,7 @@ pub fn prelude() -> String {
         "const MIN_SCALE: f32 = {};\n",
         f32(MIN_SCALE as f32)
     ));
+    s.push_str(ACTIVE_ROW);
     s
 }
 

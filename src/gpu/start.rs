@@ -19,6 +19,9 @@ pub struct StartParams {
     pub embed_dim: u32,
     /// Offset of `pos_embed[0]`, words.
     pub pos_embed: u32,
+    /// The batch's first row in the state buffers.
+    pub first_row: u32,
+    pub _pad: [u32; 3],
     pub fc_encoder: LinearAt,
     pub quality: QualityAt,
 }
@@ -47,12 +50,20 @@ pub fn spec() -> KernelSpec {
     KernelSpec::new(OP.label, true, &[START], BINDINGS)
 }
 
-pub fn params(shared: &SharedAt, scenes: usize, modes: usize, embed_dim: usize) -> StartParams {
+pub fn params(
+    shared: &SharedAt,
+    first_row: usize,
+    scenes: usize,
+    modes: usize,
+    embed_dim: usize,
+) -> StartParams {
     StartParams {
         scenes: scenes as u32,
         modes: modes as u32,
         embed_dim: embed_dim as u32,
         pos_embed: shared.pos_embed,
+        first_row: first_row as u32,
+        _pad: [0; 3],
         fc_encoder: shared.fc_encoder,
         quality: shared.quality,
     }

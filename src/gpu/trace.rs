@@ -45,7 +45,7 @@ impl GpuBackend {
             };
             let rows = if read.per_active() { a } else { shape.scenes };
             let bytes = read.bytes(&shape, rows).unwrap_or(0);
-            let values = floats(&self.submit_and_read(encoder, &[(read, bytes)])?);
+            let values = floats(&self.submit_and_read(encoder, &[(read, 0, bytes)])?);
             submissions += 1;
             let values = if read == Resource::Anchors {
                 // Each record's position, heading (cos, sin) and radius.

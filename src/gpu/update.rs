@@ -6,7 +6,7 @@ use bytemuck::{Pod, Zeroable};
 use super::bindings::{Binding, Resource, read, window, write};
 use super::pipelines::{Grid, KernelOp, KernelSpec, PARAMS_RECORD, UPDATE};
 use super::weights::{BlockAt, MlpAt, SharedAt, UpdateAt};
-use crate::model::{HIDDEN, ModelConfig};
+use crate::model::ModelConfig;
 
 /// Mirrors `UpdateParams` in update.wgsl.
 #[repr(C)]
@@ -20,7 +20,7 @@ pub struct UpdateParams {
     pub segment: u32,
     /// T / N.
     pub steps_per_segment: u32,
-    /// Offset of `pos_embed[i + 1]`, words.
+    /// Offset of `pos_embed[0]`, words (each row reads `pos_embed[i + 1]` of its own iteration).
     pub pos_embed: u32,
     pub _pad: [u32; 3],
     pub block: UpdateAt,
@@ -58,7 +58,6 @@ pub fn params(
     shared: &SharedAt,
     block: &BlockAt,
     segment: usize,
-    iteration: usize,
     modes: usize,
 ) -> UpdateParams {
     UpdateParams {
@@ -66,7 +65,7 @@ pub fn params(
         steps: config.future_steps as u32,
         segment: segment as u32,
         steps_per_segment: config.steps_per_segment() as u32,
-        pos_embed: shared.pos_embed + ((iteration + 1) * HIDDEN) as u32,
+        pos_embed: shared.pos_embed,
         _pad: [0; 3],
         block: block.update,
         loc: shared.offset_loc,

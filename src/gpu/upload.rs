@@ -2,7 +2,8 @@
 //! (`Scene` and `Anchor` in geometry.wgsl, `Lane` in attend_io.wgsl), and the anchor records
 //! the anchors kernel writes (read back by the trace). The `lanes` buffer holds every lane point,
 //! then each scene's retrieval box hierarchy (`geometry::LaneBoxes`, once per scene) as `Lane`
-//! records; each agent's scene record points at its scene's first box.
+//! records; each agent's scene record points at its scene's first box. `ActiveRow` is an entry of
+//! an iteration's active list, each row with its own iteration (a pooled step mixes them).
 
 use bytemuck::{Pod, Zeroable};
 
@@ -51,7 +52,22 @@ pub struct AnchorRecord {
     pub radius: f32,
     /// Batch index of its scene.
     pub scene: u32,
-    pub _pad: [u32; 2],
+    /// The iteration its row runs.
+    pub iteration: u32,
+    pub _pad: u32,
+}
+
+/// Mirrors `ActiveRow` (the prelude, `gpu::prelude`): one entry of an iteration's active list.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct ActiveRow {
+    /// The row (agent) it runs, in the state buffers.
+    pub row: u32,
+    /// Its iteration, 0-based: the `edges` row and the position embedding `i + 1`.
+    pub iteration: u32,
+    /// `decay * 0.5^i` (`ModelConfig::radius_factor`).
+    pub radius_factor: f32,
+    pub _pad: u32,
 }
 
 /// Box records of every scene of `batch` (the records after the lane points in `lanes`).

@@ -34,6 +34,8 @@ pub const LANE_RECORD: u64 = 24;
 pub const SCENE_RECORD: u64 = 32;
 /// Bytes of an anchor record (`Anchor`).
 pub const ANCHOR_RECORD: u64 = 32;
+/// Bytes of an active-list entry (`gpu::upload::ActiveRow`: row, iteration, radius factor).
+pub const ACTIVE_ROW: u64 = 16;
 /// Bytes of a params record.
 pub const PARAMS_RECORD: u64 = 512;
 /// vec4s of a block's neighbour region read per tile (all but the categorical tables) and once
@@ -236,7 +238,7 @@ pub fn host_cost(config: &ModelConfig, embed_dim: usize, c: &RunCounts) -> HostC
         + c.scenes * SCENE_RECORD
         + c.lane_points * LANE_RECORD
         + c.batches * PARAMS_RECORD
-        + c.scene_iterations * F32
+        + c.scene_iterations * ACTIVE_ROW
         + c.iteration_dispatches * ops_per_iteration(n) * PARAMS_RECORD;
     let readback = c.scenes * k * F32
         + c.scene_iterations * 2 * k * F32
