@@ -1,7 +1,9 @@
 //! Continuous batching against the chunked path, side by side in one run:
-//! `cargo run --release --example pool_bench -- [config] [scenes] [rounds] [widths...]`
+//! `cargo run --release --example pool_bench -- [--gpu] [config] [scenes] [rounds] [widths...]`
 //! (default av2, 512 synthetic scenes of seed 1, 3 rounds, widths 32 and 256), the shipped
-//! `<config>-lanes` weights, the default adaptive schedule, the fused CPU path. For each width W
+//! `<config>-lanes` weights, the default adaptive schedule, the fused CPU path (`--gpu`: the GPU
+//! path on the best adapter, with the submissions and dispatches it made, measured by
+//! `GpuBackend::stats`; the dispatches are then the ones measured). For each width W
 //! the chunked path refines chunks of W scenes (`--pool 0 --chunk W`) and the pool steps of about
 //! W agents over groups of ceil(W / 8) scenes (`--pool W`); rounds alternate the two and the
 //! medians are compared. Prints per scene the steps (backend calls; on the GPU each is one
@@ -14,24 +16,47 @@ use std::time::Instant;
 
 use smartrefine::data::synth::SynthConfig;
 use smartrefine::data::synthetic_set;
-use smartrefine::engine::{Device, Engine};
+use std::sync::Arc;
+
+use smartrefine::fused::FusedCpuBackend;
 use smartrefine::gpu_cost::{CostModel, H100_SXM, RunCounts};
 use smartrefine::model::Weights;
 use smartrefine::scene::{RefineOutput, SceneBatch};
-use smartrefine::schedule::{Policy, PoolStats, Pooling};
+use smartrefine::schedule::{Backend, Policy, PoolStats, Pooling, refine_pooled};
+
+/// A compute path and, on the GPU, what it has submitted and dispatched so far.
+trait Counted: Backend {
+    fn counts(&self) -> Option<(u64, u64)>;
+}
+
+impl Counted for FusedCpuBackend {
+    fn counts(&self) -> Option<(u64, u64)> {
+        None
+    }
+}
+
+#[cfg(feature = "gpu")]
+impl Counted for smartrefine::gpu::GpuBackend {
+    fn counts(&self) -> Option<(u64, u64)> {
+        let s = self.stats();
+        Some((s.submissions, s.refinement_dispatches))
+    }
+}
 
 fn groups_of(batch: &SceneBatch, size: usize) -> Vec<SceneBatch> {
     let all: Vec<usize> = (0..batch.scenes()).collect();
     all.chunks(size.max(1)).map(|g| batch.select(g)).collect()
 }
 
-/// One pass: seconds, the outputs and the stats.
+/// One pass: seconds, the outputs, the stats and (on the GPU) the submissions and refinement
+/// dispatches it made.
 fn pass(
-    engine: &mut Engine,
+    backend: &mut dyn Counted,
+    config: &smartrefine::ModelConfig,
     groups: &[SceneBatch],
     width: usize,
     policy: &Policy,
-) -> (f64, Vec<RefineOutput>, PoolStats) {
+) -> (f64, Vec<RefineOutput>, PoolStats, Option<(u64, u64)>) {
     let mut stream = groups.iter().cloned().map(Ok);
     let mut outs = Vec::with_capacity(groups.len());
     let mut sink = |_: &SceneBatch, out: RefineOutput| {
@@ -42,12 +67,16 @@ fn pass(
         width,
         record: true,
     };
+    let before = backend.counts();
     let started = Instant::now();
-    let stats = engine
-        .refine_pooled(&mut stream, pooling, policy, &mut sink)
-        .expect("refine");
+    let stats =
+        refine_pooled(backend, config, policy, pooling, &mut stream, &mut sink).expect("refine");
     let seconds = started.elapsed().as_secs_f64();
-    (seconds, outs, stats)
+    let made = backend
+        .counts()
+        .zip(before)
+        .map(|((s, d), (s0, d0))| (s - s0, d - d0));
+    (seconds, outs, stats, made)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -79,8 +108,24 @@ fn bits(o: &RefineOutput) -> Vec<u32> {
         .collect()
 }
 
+/// The backend the flags ask for.
+fn backend(gpu: bool, weights: &Arc<Weights>) -> Box<dyn Counted> {
+    if !gpu {
+        return Box::new(FusedCpuBackend::new(weights.clone()));
+    }
+    #[cfg(feature = "gpu")]
+    {
+        use smartrefine::gpu::{AdapterRequirement, GpuBackend};
+        Box::new(GpuBackend::new(weights.clone(), AdapterRequirement::Any).expect("GPU backend"))
+    }
+    #[cfg(not(feature = "gpu"))]
+    panic!("--gpu needs the `gpu` feature")
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+    let all: Vec<String> = std::env::args().skip(1).collect();
+    let gpu = all.iter().any(|a| a == "--gpu");
+    let args: Vec<String> = all.into_iter().filter(|a| a != "--gpu").collect();
     let config_name = args.first().map_or("av2", String::as_str);
     let scenes: usize = args.get(1).map_or(512, |s| s.parse().expect("scenes"));
     let rounds: usize = args.get(2).map_or(3, |s| s.parse().expect("rounds"));
@@ -96,24 +141,26 @@ fn main() {
         "{}/weights/{config_name}-lanes.safetensors",
         env!("CARGO_MANIFEST_DIR")
     );
-    let weights = Weights::load(std::path::Path::new(&path)).expect("weights");
+    let weights = Arc::new(Weights::load(std::path::Path::new(&path)).expect("weights"));
     let batch = synthetic_set(config, scenes, 1).batch;
     let policy = Policy::default_adaptive(weights.config.iterations);
-    let mut engine = Engine::new(weights.clone(), Device::Cpu).expect("engine");
+    let mut backend = backend(gpu, &weights);
     println!(
         "{config_name}, {scenes} scenes, {}, adaptive (default), {rounds} rounds, medians",
-        engine.describe()
+        backend.describe()
     );
     println!(
-        "| W | path | steps / scene | GPU submissions / scene | GPU dispatches / scene | mean step width | scenes/s (fused, measured) | H100 SXM predicted scenes/s |"
+        "| W | path | steps / scene | GPU submissions / scene (measured; model) | GPU dispatches / scene | mean step width | scenes/s (measured) | H100 SXM predicted scenes/s |"
     );
     println!("|--:|---|--:|--:|--:|--:|--:|--:|");
+
     for &w in &widths {
         let chunks = groups_of(&batch, w);
         let small = groups_of(&batch, w.div_ceil(8));
+        let c = &weights.config;
         // Warm-up, and the check that both give the same outputs.
-        let (_, chunked_out, chunked) = pass(&mut engine, &chunks, 0, &policy);
-        let (_, pooled_out, pool) = pass(&mut engine, &small, w, &policy);
+        let (_, chunked_out, chunked, chunked_made) = pass(&mut *backend, c, &chunks, 0, &policy);
+        let (_, pooled_out, pool, pooled_made) = pass(&mut *backend, c, &small, w, &policy);
         let flat = |outs: &[RefineOutput]| {
             let mut all = RefineOutput::new(0, batch.modes, batch.steps, 0, 0);
             outs.iter().for_each(|o| all.append(o.clone()));
@@ -125,23 +172,40 @@ fn main() {
         );
         let (mut t_chunked, mut t_pooled) = (Vec::new(), Vec::new());
         for _ in 0..rounds {
-            t_chunked.push(pass(&mut engine, &chunks, 0, &policy).0);
-            t_pooled.push(pass(&mut engine, &small, w, &policy).0);
+            t_chunked.push(pass(&mut *backend, c, &chunks, 0, &policy).0);
+            t_pooled.push(pass(&mut *backend, c, &small, w, &policy).0);
         }
         let rows = [
-            ("chunks", &chunks, &chunked_out, &chunked, median(t_chunked)),
-            ("pool", &small, &pooled_out, &pool, median(t_pooled)),
+            (
+                "chunks",
+                &chunks,
+                &chunked_out,
+                &chunked,
+                chunked_made,
+                median(t_chunked),
+            ),
+            (
+                "pool",
+                &small,
+                &pooled_out,
+                &pool,
+                pooled_made,
+                median(t_pooled),
+            ),
         ];
         let mut rates = Vec::new();
-        for (name, groups, outs, stats, seconds) in rows {
-            let (gpu_s, submissions, dispatches) =
+        for (name, groups, outs, stats, made, seconds) in rows {
+            let (gpu_s, modelled, dispatches) =
                 predict(&weights, batch.embed_dim, groups, outs, stats);
+            let dispatches = made.map_or(dispatches, |(_, d)| d);
             let s = scenes as f64;
+            let per_scene = |m: u64| format!("{:.3}", m as f64 / s);
             rates.push((s / seconds, s / gpu_s));
             println!(
-                "| {w} | {name} | {:.3} | {:.3} | {:.1} | {:.1} | {:.0} | {:.0} |",
+                "| {w} | {name} | {:.3} | {}; {} | {:.1} | {:.1} | {:.1} | {:.0} |",
                 stats.steps as f64 / s,
-                submissions as f64 / s,
+                made.map_or("-".to_string(), |(m, _)| per_scene(m)),
+                per_scene(modelled),
                 dispatches as f64 / s,
                 stats.agent_iterations as f64 / stats.steps.max(1) as f64,
                 s / seconds,

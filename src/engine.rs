@@ -262,8 +262,8 @@ impl Engine {
         }
     }
 
-    /// Whether the compute path runs groups side by side (`refine_pooled`; the CPU paths do,
-    /// the GPU path runs them one after another).
+    /// Whether the compute path runs groups side by side (`refine_pooled`; the CPU and GPU
+    /// paths do).
     pub fn pools(&self) -> bool {
         self.backend.pools()
     }

@@ -209,3 +209,36 @@ fn pooled_gpu_steps_schedule_joint_scenes_whole_and_bit_for_bit() {
         );
     }
 }
+
+#[test]
+fn a_batch_that_cannot_share_the_buffers_waits_and_a_taken_slot_is_refused() {
+    let weights = weights("av2");
+    let Some(mut gpu) = tiled(&weights) else {
+        return;
+    };
+    let batch = scenes("av2");
+    let groups = groups_of(&batch, 4);
+    let i = weights.config.iterations;
+    gpu.pool_reset();
+    let first = gpu.pool_start(0, &groups[0], i).expect("start");
+    assert_eq!(first.map(|q| q.len()), Some(4 * batch.modes));
+    let taken = gpu
+        .pool_start(0, &groups[1], i)
+        .expect_err("slot 0 is taken");
+    assert!(taken.to_string().contains("slot 0"), "{taken}");
+    // Rows of another iteration count have another layout: not beside the held batch, but
+    // alone once it has finished.
+    assert_eq!(gpu.pool_start(1, &groups[1], i - 1).expect("start"), None);
+    let mut out = RefineOutput::new(4, batch.modes, batch.steps, weights.config.segments, i);
+    gpu.pool_finish(0, &groups[0], &mut out).expect("finish");
+    assert!(
+        gpu.pool_start(1, &groups[1], i - 1)
+            .expect("start")
+            .is_some()
+    );
+    let missing = gpu
+        .pool_finish(0, &groups[0], &mut out)
+        .expect_err("slot 0 is free");
+    assert!(missing.to_string().contains("slot 0"), "{missing}");
+    gpu.pool_reset();
+}
