@@ -41,8 +41,7 @@ pub struct RefineArgs {
     chunk: u64,
     /// Continuous batching: each iteration runs about this many agents, the next scenes of the
     /// file started beside the running ones as they stop (docs/scheduling.md, "Continuous
-    /// batching"); 0: chunk by chunk. The output does not depend on it. Paths that cannot
-    /// (the GPU) run chunk by chunk.
+    /// batching"); 0: chunk by chunk. The output does not depend on it (every path pools).
     #[arg(long, default_value_t = DEFAULT_POOL_WIDTH as u64)]
     pool: u64,
     /// Say which device ran and how the scenes were scheduled.

@@ -2,7 +2,8 @@
 //! grow. Each iteration is one submission of its ops (`ops::Op::iteration`: anchors, then per
 //! segment the fused retrieval/attention kernel and the update kernel, then the head kernel)
 //! over the active scenes only; the scheduler reads back just the A x K scores and logits it
-//! decides on.
+//! decides on. Several started batches share the buffers (`pool`): a step's active rows may
+//! belong to any of them, each at its own iteration; the chunked path holds one.
 
 use std::sync::Arc;
 
