@@ -5,14 +5,19 @@ The official code is not part of this project: pass a checkout of github.com/ope
 exactly as `scripts/side-by-side.sh` runs the engine: one batch, every iteration, no gradients.
 `torch_cluster` and `pytorch_lightning` are imported by the official modules but not used on this
 path (the radius search there is the per-iteration one, refine_radius = -1), so empty stand-ins
-are put on the path when they are not installed.
+are put on the path when they are not installed. The official `forward` lists the anchor steps only
+for 1, 2, 3, 5 and 6 segments (Argoverse 1's T = 30); for other segment counts (Argoverse 2's
+N = 4 over T = 60) its failing branch is replaced, at run time and in memory only, by the list the
+engine uses, step (s + 1) T / N - 1 of segment s (docs/model.md); the report then says so.
 
 usage: OFFICIAL_DIR=... python scripts/official_bench.py WEIGHTS SCENES THREADS REPEAT [EXPECTED]
 Prints one JSON object: ms per batch (median, min, max), scenes/s and, with EXPECTED (an official
 output file from tests/fixtures), the largest trajectory difference as a check that it ran right.
 """
 import importlib.util
+import inspect
 import json
+import textwrap
 import os
 import sys
 import tempfile
@@ -28,6 +33,17 @@ def stand_ins():
                 f.write("def radius(*a, **k):\n    raise NotImplementedError\n")
                 f.write("radius_graph = radius\n")
     return root
+
+
+def with_anchor_steps(cls, steps, segments):
+    """`cls` with its forward's missing anchor-step branch replaced by the general rule."""
+    source = textwrap.dedent(inspect.getsource(cls.forward))
+    if source.count("assert False") != 1:
+        sys.exit("the official forward is not the one this script knows (no single 'assert False')")
+    idx = [(s + 1) * (steps // segments) - 1 - steps for s in range(segments)]
+    scope = dict(vars(sys.modules[cls.__module__]))
+    exec(compile(source.replace("assert False", "idx = %r" % idx), "<official forward>", "exec"), scope)
+    return type(cls.__name__, (cls,), {"forward": scope["forward"]})
 
 
 def main():
@@ -49,6 +65,9 @@ def main():
     steps = segments * w["refine_decoder.0.loc.3.weight"].shape[0] // 2
     iterations = w["pos_embed"].shape[0] - 1
     scenes, modes = sc["traj"].shape[:2]
+    patched = segments not in (1, 2, 3, 5, 6)
+    if patched:
+        TargetRegion = with_anchor_steps(TargetRegion, steps, segments)
     model = TargetRegion(future_steps=steps, num_modes=modes, node_dim=2, edge_dim=2, embed_dim=64,
                          refine_num=iterations, seg_num=segments, refine_radius=-1, r_lo=2, r_hi=10)
     model.load_state_dict(w)
@@ -77,7 +96,8 @@ def main():
             return model(data, proposals, embed)
 
     trajs, _ = run()
-    report = {"implementation": "official", "threads": threads, "scenes": scenes}
+    report = {"implementation": "official", "threads": threads, "scenes": scenes,
+              "anchor_steps_patched": patched}
     if expected_path:
         final = proposals + sum(t[..., :2].reshape(modes * scenes, steps, 2) for t in trajs)
         final = final.reshape(modes, scenes, steps, 2).permute(1, 0, 2, 3)
