@@ -6,6 +6,8 @@
 //! `cargo run --release --example attend_kernels -- WEIGHTS SCENES [scenes] [repeats] [kinds]`
 //! (default all scenes, 3 passes; kinds a comma-separated subset of `neighbour,tiled64,tiled32`).
 //! With `MESA_SHADER_CACHE_DIR` set to an empty folder, the build times are first-run times.
+//! Last, a profile by kernel for each: one pass of every iteration kernel by kernel
+//! (`GpuBackend::iterate_traced`: one submission and read-back per stage), its seconds per stage.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -14,6 +16,34 @@ use smartrefine::gpu::{AdapterRequirement, AttendKind, GpuBackend};
 use smartrefine::model::Weights;
 use smartrefine::scene::read_batch;
 use smartrefine::schedule::{Backend, Policy, refine};
+
+/// Seconds per kind of stage (anchors, attend, update, trajectories, head) of one pass of every
+/// iteration over every scene, each stage in its own submission.
+fn profile(
+    gpu: &mut GpuBackend,
+    batch: &smartrefine::scene::SceneBatch,
+    iterations: usize,
+) -> Vec<(String, f64)> {
+    let active: Vec<u32> = (0..batch.scenes() as u32).collect();
+    gpu.start(batch, iterations).expect("start");
+    let mut by_kind: Vec<(String, f64)> = Vec::new();
+    for i in 0..iterations {
+        gpu.iterate_traced(i, &active).expect("traced iteration");
+        for (stage, seconds) in gpu.traced_seconds() {
+            let kind = stage
+                .to_string()
+                .split(' ')
+                .next()
+                .unwrap_or("")
+                .to_string();
+            match by_kind.iter_mut().find(|(k, _)| *k == kind) {
+                Some((_, total)) => *total += seconds,
+                None => by_kind.push((kind, *seconds)),
+            }
+        }
+    }
+    by_kind
+}
 
 fn build(kind: &str, weights: &Arc<Weights>) -> GpuBackend {
     let any = AdapterRequirement::Any;
@@ -76,6 +106,18 @@ fn main() {
         println!(
             "{kind}: median {ms:.0} ms per batch of {scenes} scenes ({:.1} scenes/s), passes {times:.0?}",
             scenes / ms * 1e3
+        );
+    }
+    for (kind, gpu, _) in &mut backends {
+        let stages = profile(gpu, &batch, weights.config.iterations);
+        let total: f64 = stages.iter().map(|(_, t)| t).sum();
+        let shares: Vec<String> = stages
+            .iter()
+            .map(|(k, t)| format!("{k} {:.0} ms ({:.0}%)", t * 1e3, 100.0 * t / total))
+            .collect();
+        println!(
+            "{kind}: by kernel, one submission each: {}",
+            shares.join(", ")
         );
     }
 }

@@ -21,6 +21,7 @@ use super::pipelines::{CHANNELS, ELEMENTS};
 use super::pool::Held;
 use super::upload::{ActiveRow, LaneRecord, box_records};
 use super::weights::{NEIGHBOUR_STRIDE_BYTES, NEIGHBOUR_WORDS, PackedWeights};
+use crate::cpu::stages::Stage;
 use crate::error::{Error, Result};
 use crate::geometry::LaneBoxes;
 use crate::model::{HIDDEN, ModelConfig, Weights};
@@ -53,6 +54,8 @@ pub struct GpuBackend {
     pub(super) joint_scenes: Vec<(u32, u32)>,
     /// The started batches, by slot (`pool`).
     pub(super) held: Vec<Held>,
+    /// Seconds each stage of the last traced iteration took (`trace`).
+    pub(super) traced_seconds: Vec<(Stage, f64)>,
 }
 
 /// What the kernels need of an adapter (`subgroups`: use subgroup operations where offered):
@@ -222,6 +225,7 @@ impl GpuBackend {
             stats: DispatchStats::default(),
             scene_cap: None,
             joint_scenes: Vec::new(),
+            traced_seconds: Vec::new(),
             held: Vec::new(),
         })
     }

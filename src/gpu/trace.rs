@@ -2,7 +2,8 @@
 //! out as the CPU reference's stages (`cpu::stages`), so a parity test names the first kernel
 //! whose output differs. It walks the stages in order (`Stage::iteration`): a stage with an op
 //! runs it and reads the op's output; the trajectories have no op and are read as the updates
-//! left them. For tests and debugging; `iterate` runs the same ops in one submission.
+//! left them. For tests and debugging; `iterate` runs the same ops in one submission. Each stage's
+//! wall-clock time (its submission and read-back) is kept for `traced_seconds`, a profile by kernel.
 
 use super::backend::{GpuBackend, floats};
 use super::bindings::Resource;
@@ -30,7 +31,9 @@ impl GpuBackend {
         // Dispatches no stage reads (the joint model's interaction steps) run with the stage
         // after them.
         let mut next = 0;
+        self.traced_seconds.clear();
         for stage in Stage::iteration(self.config.segments) {
+            let started = std::time::Instant::now();
             let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
             let read = match Op::of_stage(stage) {
                 Some(op) => {
@@ -47,6 +50,8 @@ impl GpuBackend {
             let bytes = read.bytes(&shape, rows).unwrap_or(0);
             let values = floats(&self.submit_and_read(encoder, &[(read, 0, bytes)])?);
             submissions += 1;
+            self.traced_seconds
+                .push((stage, started.elapsed().as_secs_f64()));
             let values = if read == Resource::Anchors {
                 // Each record's position, heading (cos, sin) and radius.
                 let records: Vec<AnchorRecord> = bytemuck::pod_collect_to_vec(&values);
@@ -85,5 +90,11 @@ impl GpuBackend {
             .unwrap_or_default();
         let pi = scores.split_off(a * shape.modes);
         Ok((Iterated { scores, pi }, stages))
+    }
+
+    /// Wall-clock seconds of each stage of the last `iterate_traced` (its kernels' submission
+    /// and the read-back of its output), in run order.
+    pub fn traced_seconds(&self) -> &[(Stage, f64)] {
+        &self.traced_seconds
     }
 }
