@@ -7,7 +7,7 @@ SCENES is a multi-agent batch (`smartrefine synth --agents N`). Writes OUT_PREFI
 one-agent scenes, each with a copy of the scene's lane points: what `SceneBatch::one_agent_scenes`
 makes). With SCENES a one-agent batch (tests/fixtures/bench32.scenes.safetensors), writes
 OUT_PREFIX-one-scene.safetensors instead: every agent in one scene over the union of their lanes.
-Needs numpy and safetensors (/work/venv-train has both). The file metadata is not copied.
+Needs numpy and safetensors (train/requirements.txt brings both). The file metadata is not copied.
 """
 
 import sys

@@ -14,7 +14,7 @@ kept, and `closest_gap` records every decision's gap. The script runs the model 
 the f32-vs-f64 differences per tensor (t* included), and the effect of flipping every decision
 closer than 1e-4 to its second-best step.
 
-    cd train && /work/venv-train/bin/python make_joint_fixture.py --out-dir ../tests/fixtures
+    cd train && venv/bin/python make_joint_fixture.py --out-dir ../tests/fixtures
 """
 
 from __future__ import annotations
