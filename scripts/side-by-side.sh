@@ -3,7 +3,9 @@
 # (1 and 2 threads) and the engine's devices, alternating for ROUNDS rounds so that the machine's
 # load affects all of them alike. Every line is one JSON report; the engine's carry
 # `vs_sgemm_peak`, their model-FLOP rate over the best peak of the round (2048^3 single-precision
-# product, THREADS threads, numpy or torch from PYTHON). A summary table ends the run.
+# product, THREADS threads, numpy or torch from PYTHON). With `gpu` among DEVICES, a first `refine
+# --device gpu` of 8 scenes with new weights and an empty shader cache is timed last. A summary
+# table ends the run, each line with its ratio to the official code's 2 threads in the same round.
 #
 #   OFFICIAL_DIR=~/SmartRefine PYTHON=~/venv/bin/python scripts/side-by-side.sh
 #   (the Python environment needs torch, safetensors and torch_geometric, e.g. via PYTHONPATH)
@@ -66,6 +68,24 @@ print(max(json.loads(l).get("sgemm_gflops") or 0 for l in sys.stdin) or "")')
     done
 done | tee -a "$LOG"
 
+# A first `refine --device gpu` with weights never seen before: fresh weights of the batch's
+# preset, 8 scenes, an empty Mesa shader cache, wall-clock seconds of the whole process.
+if [[ " $DEVICES " == *" gpu "* ]]; then
+    FIRST=$(mktemp -d)
+    # The preset of the weights' horizon: T = 60 is av2's, T = 30 argo1's.
+    preset=argo1
+    "$BIN" info --weights "$W" > "$FIRST/info"
+    grep -q "^future steps T *60" "$FIRST/info" && preset=av2
+    "$BIN" init-weights --config "$preset" --seed 777001 --out "$FIRST/w.safetensors" >/dev/null
+    "$BIN" synth --config "$preset" --scenes 8 --seed 4242 --out "$FIRST/s.safetensors" >/dev/null
+    start=$(date +%s.%N)
+    MESA_SHADER_CACHE_DIR="$FIRST/cache" "$BIN" refine --weights "$FIRST/w.safetensors" \
+        --scenes "$FIRST/s.safetensors" --device gpu --fixed --verbose --out "$FIRST/o.safetensors" 2>&1 \
+        | sed -n 's/^device: //p' > "$FIRST/device"
+    echo "{\"label\":\"gpu-first-run\",\"preset\":\"$preset\",\"scenes\":8,\"seconds\":$(python3 -c 'import sys, time; print(round(time.time() - float(sys.argv[1]), 2))' "$start"),\"device\":\"$(cat "$FIRST/device")\"}" | tee -a "$LOG"
+    rm -rf "$FIRST"
+fi
+
 echo "# summary: label, round, scenes/s, model GFLOP/s, sgemm peak GFLOP/s, ratio to the peak, ratio to the official code (2 threads, same round)"
 python3 - "$LOG" <<'PY'
 import json, sys
@@ -73,6 +93,10 @@ rows = [json.loads(l) for l in open(sys.argv[1]) if l.startswith("{")]
 official = {r["round"]: r["scenes_per_sec"] for r in rows
             if r.get("implementation") == "official" and r.get("threads") == 2 and "round" in r}
 for r in rows:
+    if r.get("label") == "gpu-first-run":
+        print("first refine --device gpu of 8 scenes, new %s weights, empty shader cache: %.1f s (%s)"
+              % (r["preset"], r["seconds"], r["device"]))
+        continue
     if r.get("implementation") == "official":
         label, gflops, peak, ratio = "official-%dt" % r["threads"], None, None, None
     elif "gflops_per_sec" in r:
