@@ -274,8 +274,8 @@ fn head_values_of<const FMA: bool, const DH: usize>(
     }
     match totals {
         Some(totals) => {
-            for h in 0..heads {
-                let inv = 1.0 / totals[h];
+            for (h, &total) in totals.iter().enumerate().take(heads) {
+                let inv = 1.0 / total;
                 for o in h * DH..(h + 1) * DH {
                     m[o] = bias[o] + inv * acc[o];
                 }
