@@ -5,6 +5,14 @@ mod cli;
 use clap::Parser;
 
 fn main() {
+    // Rust ignores SIGPIPE, so printing into a closed pipe (`smartrefine info | head -3`) would
+    // panic; a command-line tool ends quietly there instead, as the shell's own tools do.
+    #[cfg(unix)]
+    // SAFETY: called first thing in `main`, before any other thread exists; SIG_DFL is a
+    // valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     // `RUST_LOG=wgpu_core=info` (or `debug`, ...) shows the engine's and wgpu's messages;
     // nothing is logged unless it is set.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("off")).init();

@@ -405,3 +405,25 @@ fn a_budget_bounds_the_iterations_refine_reports() {
         r.stderr
     );
 }
+
+/// Output into a pipe that closes early (`smartrefine info | head -1`) ends the command quietly:
+/// no panic message, whatever the exit.
+#[test]
+fn a_closed_output_pipe_is_not_a_panic() {
+    use std::io::Read;
+    use std::process::Stdio;
+    let mut child = Command::new(BIN)
+        .args(["info", "--weights"])
+        .arg(fixture("argo1.weights.safetensors"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = [0u8; 1];
+    let mut stdout = child.stdout.take().unwrap();
+    stdout.read_exact(&mut first).unwrap();
+    drop(stdout);
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "stderr: {stderr}");
+}
